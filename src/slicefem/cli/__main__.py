@@ -1,0 +1,5 @@
+import sys
+
+from slicefem.cli import main
+
+sys.exit(main())
