@@ -1,0 +1,108 @@
+"""Named boundary patches: coverage, orientation, interfaces, caps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slicefem.mesh import TetMesh, boundary_faces
+from slicefem.meshing.patches import boundary_patches, face_owners
+
+# Six tets of the Kuhn split of the unit cube, all with the same orientation sign.
+_KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7],
+                  [0, 4, 6, 7]])
+
+
+def box_mesh(n=(3, 3, 2), size=(1.0, 1.0, 1.0), split_x=None):
+    """A structured tet mesh of a box; region 2 where the tet centre has x > split_x."""
+    nx, ny, nz = n
+    g = np.stack(np.meshgrid(*[np.linspace(0, s, k + 1) for s, k in zip(size, n)], indexing="ij"),
+                 axis=-1).reshape(-1, 3)
+    idx = np.arange(len(g)).reshape(nx + 1, ny + 1, nz + 1)
+    i, j, k = (a.ravel() for a in np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz),
+                                               indexing="ij"))
+    corners = np.stack([idx[i + dx, j + dy, k + dz] for dx in (0, 1) for dy in (0, 1)
+                        for dz in (0, 1)], axis=1)  # bit order x,y,z → 4x+2y+z
+    # Kuhn table above is in bit order (x=1, y=2, z=4); convert to this order.
+    perm = np.array([0, 4, 2, 6, 1, 5, 3, 7])
+    tets = corners[:, perm][:, _KUHN].reshape(-1, 4)
+    p = g[tets]
+    vol = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
+    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]
+    region = np.ones(len(tets), np.int32)
+    if split_x is not None:
+        region[g[tets].mean(axis=1)[:, 0] > split_x] = 2
+    return TetMesh(g, tets, region, {1: "enamel", 2: "dentin"})
+
+
+def _area_normal(mesh, faces):
+    p = mesh.points[faces]
+    return 0.5 * np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def test_labels_partition_the_outer_surface():
+    m = box_mesh(split_x=0.5)
+    pat = boundary_patches(m)
+    outer, _ = boundary_faces(m.tets)
+    labelled = np.concatenate([pat["enamel"], pat["dentin"]])
+    assert len(labelled) == len(outer)
+    assert {tuple(sorted(f)) for f in labelled} == {tuple(sorted(f)) for f in outer}
+    # Outer surface of the unit box: area 6, closed (sum of area vectors 0).
+    an = _area_normal(m, labelled)
+    assert np.linalg.norm(an, axis=1).sum() == pytest.approx(6.0)
+    np.testing.assert_allclose(an.sum(axis=0), 0, atol=1e-12)
+
+
+def test_outward_orientation_by_divergence():
+    m = box_mesh(split_x=0.5)
+    pat = boundary_patches(m)
+    f = np.concatenate([pat["enamel"], pat["dentin"]])
+    p = m.points[f]
+    vol = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6
+    assert vol == pytest.approx(1.0)
+
+
+def test_interface_plane_and_orientation():
+    m = box_mesh(n=(4, 3, 2), split_x=0.5)
+    pat = boundary_patches(m)
+    assert set(pat) == {"enamel", "dentin", "enamel/dentin", "bottom", "top"}
+    f = pat["enamel/dentin"]
+    np.testing.assert_allclose(m.points[f][..., 0], 0.5)
+    an = _area_normal(m, f)
+    assert np.linalg.norm(an, axis=1).sum() == pytest.approx(1.0)  # the plane x=0.5
+    assert (an[:, 0] > 0).all()  # from enamel (x < 0.5) towards dentin
+    owner, _ = face_owners(m.tets, f)
+    assert (m.region[owner] == 1).all()
+
+
+def test_caps_are_the_z_planes_and_also_in_label_patches():
+    m = box_mesh(split_x=0.5)
+    pat = boundary_patches(m)
+    for name, z0, sign in (("bottom", 0.0, -1), ("top", 1.0, 1)):
+        f = pat[name]
+        np.testing.assert_allclose(m.points[f][..., 2], z0)
+        an = _area_normal(m, f)
+        assert np.linalg.norm(an, axis=1).sum() == pytest.approx(1.0)
+        assert (np.sign(an[:, 2]) == sign).all()
+        labelled = {tuple(x) for x in np.concatenate([pat["enamel"], pat["dentin"]])}
+        assert all(tuple(x) in labelled for x in f)
+
+
+def test_region_order_sets_interface_name():
+    m = box_mesh(n=(4, 2, 2), split_x=0.5)
+    swapped = TetMesh(m.points, m.tets, 3 - m.region, {1: "dentin", 2: "enamel"})
+    pat = boundary_patches(swapped)
+    assert "dentin/enamel" in pat and "enamel/dentin" not in pat
+    assert (_area_normal(swapped, pat["dentin/enamel"])[:, 0] < 0).all()
+
+
+def test_face_owners_reject_inward_faces():
+    m = box_mesh()
+    f, owner = boundary_faces(m.tets)
+    o, loc = face_owners(m.tets, f)
+    np.testing.assert_array_equal(o, owner)
+    from slicefem.mesh import TET_FACES
+    np.testing.assert_array_equal(np.sort(m.tets[o[:, None], TET_FACES[loc]], axis=1),
+                                  np.sort(f, axis=1))
+    o2, _ = face_owners(m.tets, f[:, ::-1])
+    assert (o2 == -1).all()
