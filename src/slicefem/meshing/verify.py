@@ -1,0 +1,1170 @@
+"""Verification of a tetrahedral mesh against its contour stack: properties P1–P12.
+
+:func:`verify` works for *any* tet mesh, also one made by another tool whose tets straddle
+the slice planes: the section of the mesh at every slice height is computed in general
+(faces lying in the plane, plus the triangle/quad sections of tets crossing it), per
+region, and compared with the input regions of that slice.
+
+=====  ============================  ======================================================
+key    name                          passes when
+=====  ============================  ======================================================
+P1     valid tets                    every tet has positive volume (exact sign where the
+                                     float sign is uncertain); no duplicate tets
+P2     conformity                    every face in 1 or 2 tets, face neighbours on opposite
+                                     sides; no two points at the same coordinates
+P3     exact sections                per slice and label: ``|A_mesh - A_in| <= rtol A_in``
+                                     and ``area(mesh Δ input) <= rtol A_in``
+P4     boundary on contours          the section boundary lies within ``atol`` of the input
+                                     contours (Hausdorff, both ways); no terraces (boundary
+                                     faces in a slice plane that are not caps)
+P5     edge-manifold                 every surface edge in exactly 2 surface faces; the tets
+                                     around every edge form one fan or one ring (also per
+                                     region when there are several)
+P6     vertex-manifold               one umbrella of surface faces per surface vertex; the
+                                     tets around every vertex face-connected
+P7     closed and outward            each directed surface edge once; surface volume by the
+                                     divergence theorem equals the sum of tet volumes
+P8     topology                      number of solid components and genus (Euler
+                                     characteristic of the surface) as expected, if given
+P9     separation                    solid components (face-connected) share no vertex
+P10    volume sanity                 total volume within ``volume_band`` of
+                                     ``Σ h_k (|R_k| + |R_k+1|) / 2``
+P11    no straddling                 every tet lies within one slab between slice planes
+P12    materials                     sections of different regions do not overlap; no face
+                                     claimed by two regions in a slice plane
+=====  ============================  ======================================================
+
+Plus :attr:`VerificationReport.fingerprint`, the SHA-256 of the mesh with points sorted,
+for determinism checks (same input → same fingerprint).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from slicefem._errors import InvalidMeshError, VerificationError
+from slicefem.contours import ContourStack
+from slicefem.mesh import TET_FACES, TetMesh
+
+__all__ = [
+    "PropertyResult",
+    "VerificationReport",
+    "mesh_fingerprint",
+    "slice_sections",
+    "verify",
+]
+
+# Local edges of a tet and, for each, the two local faces (opposite vertices) that contain it.
+TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], dtype=np.int64)
+_EDGE_FACES = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]], dtype=np.int64)
+# Local edges of each local face (face f = the three vertices other than f).
+_FACE_EDGES = np.array([[3, 4, 5], [1, 2, 5], [0, 2, 4], [0, 1, 3]], dtype=np.int64)
+_MAX_WHERE = 10
+
+
+# ----------------------------------------------------------------------------- results
+@dataclass(frozen=True, slots=True)
+class PropertyResult:
+    """The outcome of one verified property.
+
+    Attributes
+    ----------
+    name : str
+        Human-readable name, e.g. ``"P1 valid tets"``.
+    passed : bool
+    figures : dict
+        Measured values (JSON-able).
+    message : str
+        One line: what failed, or a short summary.
+    where : list of [x, y, z]
+        Coordinates of the first offenders (at most 10).
+    """
+
+    name: str
+    passed: bool
+    figures: dict[str, Any] = field(default_factory=dict)
+    message: str = ""
+    where: list[list[float]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict."""
+        return {"name": self.name, "passed": bool(self.passed), "figures": _jsonable(self.figures),
+                "message": self.message, "where": _jsonable(self.where)}
+
+
+@dataclass(frozen=True, slots=True)
+class VerificationReport:
+    """All properties of one mesh against one stack.
+
+    Attributes
+    ----------
+    properties : dict of str to PropertyResult
+        Ordered ``"P1"`` … ``"P12"``.
+    fingerprint : str
+        SHA-256 of the canonically sorted mesh (see :func:`mesh_fingerprint`).
+    counts : dict
+        Sizes (points, tets, faces, surface faces, regions, slices).
+    time_s : float
+        Seconds spent in :func:`verify`.
+    """
+
+    properties: dict[str, PropertyResult]
+    fingerprint: str
+    counts: dict[str, Any] = field(default_factory=dict)
+    time_s: float = 0.0
+
+    @property
+    def passed(self) -> bool:
+        """True when every property passed."""
+        return all(p.passed for p in self.properties.values())
+
+    @property
+    def failed(self) -> list[str]:
+        """Keys of the failing properties, in order."""
+        return [k for k, p in self.properties.items() if not p.passed]
+
+    def __getitem__(self, key: str) -> PropertyResult:
+        return self.properties[key]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (``json.dumps`` works on it)."""
+        return {"passed": self.passed, "failed": self.failed, "fingerprint": self.fingerprint,
+                "counts": _jsonable(self.counts), "time_s": float(self.time_s),
+                "properties": {k: p.to_dict() for k, p in self.properties.items()}}
+
+    def to_json(self, **kwargs: Any) -> str:
+        """The report as a JSON string."""
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def summary(self) -> str:
+        """A one-screen table: one line per property with its key figures."""
+        c = self.counts
+        lines = [f"verification: {'PASSED' if self.passed else 'FAILED'}  "
+                 f"({c.get('n_points', 0)} points, {c.get('n_tets', 0)} tets, "
+                 f"{c.get('n_surface_faces', 0)} surface faces, {c.get('n_slices', 0)} slices, "
+                 f"{self.time_s:.2f} s)"]
+        for key, p in self.properties.items():
+            lines.append(f"  {p.name:<28} {'ok  ' if p.passed else 'FAIL'}  {p.message}")
+            if not p.passed and p.where:
+                w = p.where[0]
+                lines.append(f"  {'':<28}       at ({', '.join(f'{x:.6g}' for x in w)})"
+                             + (f" and {len(p.where) - 1} more" if len(p.where) > 1 else ""))
+        lines.append(f"  fingerprint {self.fingerprint[:16]}")
+        return "\n".join(lines)
+
+    def raise_if_failed(self) -> None:
+        """Raise :class:`VerificationError` naming the first failing property.
+
+        Raises
+        ------
+        VerificationError
+            With ``report=self``; the message gives the property, what failed and where.
+        """
+        for key in self.failed:
+            p = self.properties[key]
+            at = ""
+            if p.where:
+                at = " at (" + ", ".join(f"{x:.6g}" for x in p.where[0]) + ")"
+            others = [k for k in self.failed if k != key]
+            more = f"; also failing: {', '.join(others)}" if others else ""
+            raise VerificationError(f"{p.name} failed: {p.message}{at}{more}", report=self)
+
+    def __repr__(self) -> str:
+        return (f"<VerificationReport: {'passed' if self.passed else 'FAILED ' + ','.join(self.failed)}"
+                f", {self.counts.get('n_tets', 0)} tets>")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.bool_ | bool):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return x
+
+
+def _where(p: NDArray[np.float64], limit: int = _MAX_WHERE) -> list[list[float]]:
+    p = np.asarray(p, float).reshape(-1, 3)[:limit]
+    return [[float(v) for v in row] for row in p]
+
+
+# ----------------------------------------------------------------------------- keys
+def _uniq(code: NDArray[np.int64]) -> tuple[NDArray, NDArray[np.int64], NDArray[np.int64],
+                                            NDArray[np.int64], NDArray[np.int64]]:
+    """Sort-based unique of a 1D array: ``(values, inverse, counts, order, starts)``.
+
+    ``order`` sorts ``code`` (stable); group ``g`` is ``order[starts[g]:starts[g] + counts[g]]``.
+    (NumPy's hash-based ``unique`` is much slower on large integer arrays.)
+    """
+    order = np.argsort(code, kind="stable")
+    s = code[order]
+    flag = np.ones(len(s), bool)
+    flag[1:] = s[1:] != s[:-1]
+    ids = np.cumsum(flag) - 1
+    inv = np.empty(len(s), np.int64)
+    inv[order] = ids
+    starts = np.flatnonzero(flag)
+    counts = np.diff(np.r_[starts, len(s)]).astype(np.int64)
+    return s[starts], inv, counts, order, starts
+
+
+def _row_codes(rows: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Unique ids of integer rows (each in ``[0, n)``): returns (inverse, counts)."""
+    k = rows.shape[1]
+    if rows.shape[0] == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if float(max(n, 1)) ** k < 2.0**62:
+        code = rows[:, 0].astype(np.int64)
+        for j in range(1, k):
+            code = code * n + rows[:, j]
+    else:  # too many points for one int64 code: compose pairwise codes
+        inv01, _ = _row_codes(rows[:, :2], n)
+        inv, cnt = _row_codes(np.c_[inv01, rows[:, 2:3]], max(n, len(rows)))
+        return (inv, cnt) if k == 3 else _row_codes(np.c_[inv, rows[:, 3:]], max(n, len(rows)))
+    _, inv, cnt, _, _ = _uniq(code)
+    return inv, cnt
+
+
+def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Connected-component label of each node of the graph with links ``a[i]–b[i]``."""
+    if n_nodes == 0:
+        return np.zeros(0, np.int64)
+    g = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n_nodes, n_nodes)).tocsr()
+    _, lab = connected_components(g, directed=False)
+    return lab.astype(np.int64)
+
+
+def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
+                    ) -> NDArray[np.int64]:
+    """Number of distinct labels per key, ``(n_keys,)``."""
+    if len(key) == 0:
+        return np.zeros(n_keys, np.int64)
+    nl = int(label.max()) + 1
+    vals = _uniq(key.astype(np.int64) * nl + label)[0]
+    return np.bincount(vals // nl, minlength=n_keys)
+
+
+def _multi_label(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
+                 ) -> NDArray[np.bool_]:
+    """Whether the nodes of each key carry more than one label, ``(n_keys,)``."""
+    mn = np.full(n_keys, np.iinfo(np.int64).max)
+    mx = np.full(n_keys, -1)
+    np.minimum.at(mn, key, label)
+    np.maximum.at(mx, key, label)
+    return (mx >= 0) & (mn != mx)
+
+
+def _perm_parity(f: NDArray[np.int64]) -> NDArray[np.int64]:
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    return ((a > b).astype(np.int64) + (a > c) + (b > c)) % 2
+
+
+# ----------------------------------------------------------------------------- exact sign
+def _exact_orient(p: NDArray[np.float64]) -> int:
+    """Exact sign of ``det([p1-p0, p2-p0, p3-p0])`` for one tet ``(4, 3)`` (floats are exact
+    rationals)."""
+    q = [[Fraction(float(v)) for v in row] for row in p]
+    a = [q[1][i] - q[0][i] for i in range(3)]
+    b = [q[2][i] - q[0][i] for i in range(3)]
+    c = [q[3][i] - q[0][i] for i in range(3)]
+    d = (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+         + a[2] * (b[0] * c[1] - b[1] * c[0]))
+    return (d > 0) - (d < 0)
+
+
+def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64], max_exact: int = 20000):  # noqa: ANN201
+    """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
+    (radians, at the 6 local edges) and solid angles (steradians, at the 4 corners).
+
+    Returns
+    -------
+    sign : (m,) int
+    volume : (m,) float
+    dihedral : (m, 6) float
+    solid : (m, 4) float
+    """
+    p = pts[tets]
+    p0, p1, p2, p3 = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
+    e1, e2, e3 = p1 - p0, p2 - p0, p3 - p0
+    n1, n2, n3 = np.cross(e3, e2), np.cross(e1, e3), np.cross(e2, e1)
+    det = -np.einsum("ij,ij->i", e1, n1)          # = e1 · (e2 × e3)
+    ab, ac = np.abs(e2), np.abs(e3)
+    perm = np.einsum("ij,ij->i", np.abs(e1), ab[:, [1, 2, 0]] * ac[:, [2, 0, 1]]
+                     + ab[:, [2, 0, 1]] * ac[:, [1, 2, 0]])
+    # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
+    bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
+    sign = np.sign(det).astype(np.int64)
+    for i in np.flatnonzero(np.abs(det) <= bound)[:max_exact]:
+        sign[i] = _exact_orient(p[i])
+    n = np.stack([-(n1 + n2 + n3), n1, n2, n3], axis=1)     # outward, face f opposite f
+    ln = np.linalg.norm(n, axis=2)
+    n = n / np.where(ln > 0, ln, 1.0)[:, :, None]
+    cos = -np.einsum("ijk,ijk->ij", n[:, _EDGE_FACES[:, 0]], n[:, _EDGE_FACES[:, 1]])
+    dih = np.arccos(np.clip(cos, -1.0, 1.0))
+    num = np.abs(det)
+    solid = np.empty((len(p), 4))
+    for i in range(4):
+        j, k, l = (x for x in range(4) if x != i)
+        a, b, c = p[:, j] - p[:, i], p[:, k] - p[:, i], p[:, l] - p[:, i]
+        la, lb, lc = (np.sqrt(np.einsum("ij,ij->i", v, v)) for v in (a, b, c))
+        den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb
+               + np.einsum("ij,ij->i", b, c) * la)
+        solid[:, i] = 2.0 * np.arctan2(num, den)
+    return sign, det / 6.0, dih, solid
+
+
+# ----------------------------------------------------------------------------- fingerprint
+def mesh_fingerprint(mesh: TetMesh) -> str:
+    """SHA-256 of the mesh in canonical order (points sorted, tets as sorted rows, regions).
+
+    Two meshes with the same points, tets and regions, numbered differently, have the same
+    fingerprint.
+    """
+    pts = np.ascontiguousarray(mesh.points, np.float64)
+    order = np.lexsort(pts.T[::-1])
+    rank = np.empty(len(pts), np.int64)
+    rank[order] = np.arange(len(pts))
+    t = np.sort(rank[mesh.tets], axis=1).astype(np.uint64)
+    # One 64-bit mixing hash per tet (with its region); the sorted hashes are order-free.
+    hsh = np.asarray(mesh.region, np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    with np.errstate(over="ignore"):
+        for j in range(4):
+            hsh = (hsh ^ t[:, j]) * np.uint64(0xBF58476D1CE4E5B9)
+            hsh ^= hsh >> np.uint64(31)
+    h = hashlib.sha256()
+    h.update(pts[order].tobytes())
+    h.update(np.sort(hsh).tobytes())
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------- sections
+def _point_slice(z: NDArray[np.float64], zs: NDArray[np.float64], atol: float) -> NDArray[np.int64]:
+    """Index of the slice plane each point lies on (within atol), else -1."""
+    if len(zs) == 0:
+        return np.full(len(z), -1, np.int64)
+    pos = np.clip(np.searchsorted(zs, z), 1, max(len(zs) - 1, 1)) if len(zs) > 1 else \
+        np.zeros(len(z), np.int64)
+    if len(zs) > 1:
+        lo, hi = pos - 1, pos
+        near = np.where(np.abs(z - zs[lo]) <= np.abs(z - zs[hi]), lo, hi)
+    else:
+        near = pos
+    return np.where(np.abs(z - zs[near]) <= atol, near, -1).astype(np.int64)
+
+
+def _straddled_range(zmin: NDArray[np.float64], zmax: NDArray[np.float64],
+                     zs: NDArray[np.float64], atol: float
+                     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """For each tet, the slice indices ``[lo, hi)`` whose plane passes strictly through it."""
+    lo = np.searchsorted(zs, zmin + atol, side="right")
+    hi = np.searchsorted(zs, zmax - atol, side="left")
+    return lo, np.maximum(hi, lo)
+
+
+def _crossing_triangles(pts: NDArray[np.float64], tets: NDArray[np.int64],
+                        tet_ids: NDArray[np.int64], slice_ids: NDArray[np.int64],
+                        zs: NDArray[np.float64], atol: float
+                        ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+    """Triangulated plane sections of tets crossing slice planes.
+
+    Returns ``(tri (k, 3, 2) xy, tet (k,), slice (k,))``. Each edge crossing is computed
+    from its endpoints in global-id order, so neighbouring tets get identical points.
+    """
+    if len(tet_ids) == 0:
+        return np.zeros((0, 3, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    t = tets[tet_ids]                      # (q, 4)
+    zk = zs[slice_ids][:, None]
+    p = pts[t]                             # (q, 4, 3)
+    d = p[:, :, 2] - zk                    # (q, 4)
+    on = np.abs(d) <= atol
+    below, above = (d < -atol), (d > atol)
+    ea, eb = t[:, TET_EDGES[:, 0]], t[:, TET_EDGES[:, 1]]
+    swap = ea > eb
+    la = np.where(swap, TET_EDGES[:, 1], TET_EDGES[:, 0])
+    lb = np.where(swap, TET_EDGES[:, 0], TET_EDGES[:, 1])
+    rows = np.arange(len(t))[:, None]
+    pa, pb = p[rows, la], p[rows, lb]      # (q, 6, 3), a = smaller global id
+    cross = (below[rows, la] & above[rows, lb]) | (above[rows, la] & below[rows, lb])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (zk - pa[:, :, 2]) / (pb[:, :, 2] - pa[:, :, 2])
+    xe = pa[:, :, :2] + s[:, :, None] * (pb[:, :, :2] - pa[:, :, :2])
+    valid = np.concatenate([on, cross], axis=1)                # (q, 10)
+    cand = np.where(valid[:, :, None], np.concatenate([p[:, :, :2], xe], axis=1), 0.0)
+    nval = valid.sum(axis=1)
+    ok = (nval == 3) | (nval == 4)
+    cand, valid, nval = cand[ok], valid[ok], nval[ok]
+    tet_ids, slice_ids = tet_ids[ok], slice_ids[ok]
+    w = valid.astype(float)
+    centre = (cand * w[:, :, None]).sum(axis=1) / nval[:, None]
+    ang = np.arctan2(cand[:, :, 1] - centre[:, None, 1], cand[:, :, 0] - centre[:, None, 0])
+    ang = np.where(valid, ang, np.inf)
+    order = np.argsort(ang, axis=1)[:, :4]
+    poly = np.take_along_axis(cand, order[:, :, None], axis=1)  # (q, 4, 2), 4th junk if nval 3
+    tri1 = poly[:, [0, 1, 2]]
+    quad = nval == 4
+    tri2 = poly[quad][:, [0, 2, 3]]
+    tri = np.concatenate([tri1, tri2])
+    return (tri, np.r_[tet_ids, tet_ids[quad]], np.r_[slice_ids, slice_ids[quad]])
+
+
+def _tri_areas(tri: NDArray[np.float64]) -> NDArray[np.float64]:
+    a, b = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    return 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+
+
+def _union(tri: NDArray[np.float64]) -> shapely.Geometry:
+    """Union of non-overlapping triangles (coverage union, checked; general union else)."""
+    if len(tri) == 0:
+        return shapely.Polygon()
+    area = np.abs(_tri_areas(tri))
+    keep = area > 0
+    tri, area = tri[keep], area[keep]
+    if len(tri) == 0:
+        return shapely.Polygon()
+    polys = shapely.polygons(tri)
+    try:
+        u = shapely.coverage_union_all(polys)
+        if shapely.is_valid(u) and abs(u.area - area.sum()) <= 1e-12 * max(area.sum(), 1e-300):
+            return u
+    except shapely.errors.GEOSException:
+        pass
+    return shapely.union_all(polys)
+
+
+def slice_sections(mesh: TetMesh, stack: ContourStack, *, atol: float | None = None,
+                   offset: Sequence[float] | None = None) -> list[dict[int, shapely.Geometry]]:
+    """The section of the mesh at each slice height, per region.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    stack : ContourStack
+        Only its slice heights are used.
+    atol : float, optional
+        A point within ``atol`` of a plane lies on it. Default: ``1e-9 ×`` the stack size.
+    offset : (2,) float, optional
+        Subtracted from x, y before building polygons (default none).
+
+    Returns
+    -------
+    list of dict of int to shapely geometry
+        ``sections[k][region]`` is the union of the region's faces lying in plane ``k``
+        and of the plane sections of its tets crossing plane ``k``.
+    """
+    atol = _default_atol(stack, mesh) if atol is None else float(atol)
+    pts = np.array(mesh.points, float)
+    if offset is not None:
+        pts[:, :2] -= np.asarray(offset, float)
+    tri, reg, sl = _section_triangles(pts, mesh.tets, mesh.region, stack.z, atol)[:3]
+    out: list[dict[int, shapely.Geometry]] = [{} for _ in range(stack.n_slices)]
+    key = sl * (int(mesh.region.max(initial=0)) + 1) + reg
+    order = np.argsort(key, kind="stable")
+    ks, _, _, _, starts = _uniq(key[order])
+    ends = np.r_[starts[1:], len(order)]
+    nr = int(mesh.region.max(initial=0)) + 1
+    for k, a, b in zip(ks, starts, ends):
+        out[int(k // nr)][int(k % nr)] = _union(tri[order[a:b]])
+    return out
+
+
+def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
+    """All section triangles: (tri xy, region, slice, in_plane_face_flag, duplicate_claims)."""
+    ps = _point_slice(pts[:, 2], zs, atol)
+    # In-plane faces (all 3 vertices on the same plane), once per (face, region).
+    f = tets[:, TET_FACES].reshape(-1, 3)
+    fs = ps[f]
+    inpl = (fs[:, 0] >= 0) & (fs[:, 0] == fs[:, 1]) & (fs[:, 0] == fs[:, 2])
+    slots = np.flatnonzero(inpl)
+    fk = np.sort(f[slots], axis=1)
+    reg_s = region[slots // 4].astype(np.int64)
+    if len(slots):
+        finv0, _ = _row_codes(fk, len(pts))
+        _, _, _, o, st = _uniq(finv0 * (int(reg_s.max()) + 1) + reg_s)
+        first = o[st]
+        slots, reg_s = slots[first], reg_s[first]
+        fk = fk[first]
+        # Faces claimed by two regions: same face key, different region.
+        finv, fcnt = _row_codes(fk, len(pts))
+        dup = slots[fcnt[finv] > 1]
+    else:
+        dup = slots
+    tri_in = pts[f[slots]][:, :, :2]
+    sl_in = fs[slots, 0]
+    # Tets crossing planes.
+    tz = pts[tets, 2]
+    lo, hi = _straddled_range(tz.min(axis=1), tz.max(axis=1), zs, atol)
+    n = hi - lo
+    tid = np.repeat(np.arange(len(tets)), n)
+    sid = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)).astype(np.int64)
+    tri_x, tet_x, sl_x = _crossing_triangles(pts, tets, tid, sid, zs, atol)
+    tri = np.concatenate([tri_in, tri_x]) if len(tri_x) else tri_in
+    reg = np.r_[reg_s, region[tet_x].astype(np.int64)]
+    sl = np.r_[sl_in, sl_x].astype(np.int64)
+    return tri, reg, sl, len(tri_in), dup, (lo, hi)
+
+
+def _default_atol(stack: ContourStack, mesh: TetMesh | None = None) -> float:
+    b = stack.bounds
+    size = float(max(b[3] - b[0], b[4] - b[1], b[5] - b[2], 0.0))
+    mag = float(np.abs(b).max())
+    if mesh is not None and mesh.n_points:
+        mag = max(mag, float(np.abs(mesh.points).max()))
+    return max(1e-9 * size, 64 * np.finfo(float).eps * mag)
+
+
+def _segments(geom: shapely.Geometry) -> NDArray[np.float64]:
+    """Boundary segments ``(k, 2, 2)`` of a (multi)polygon."""
+    if geom is None or geom.is_empty:
+        return np.zeros((0, 2, 2))
+    polys = shapely.get_parts(geom)
+    polys = polys[shapely.get_type_id(polys) == 3]
+    if len(polys) == 0:
+        return np.zeros((0, 2, 2))
+    rings = [shapely.get_exterior_ring(polys)]
+    nint = shapely.get_num_interior_rings(polys)
+    for j in range(int(nint.max(initial=0))):
+        rings.append(shapely.get_interior_ring(polys[nint > j], j))
+    rings = np.concatenate(rings)
+    coords, idx = shapely.get_coordinates(rings, return_index=True)
+    same = idx[1:] == idx[:-1]
+    return np.stack([coords[:-1][same], coords[1:][same]], axis=1)
+
+
+def _dist_points_to_segments(q: NDArray[np.float64], seg: NDArray[np.float64]
+                             ) -> NDArray[np.float64]:
+    """Distance of each point to the nearest segment (STRtree nearest)."""
+    if len(q) == 0:
+        return np.zeros(0)
+    if len(seg) == 0:
+        return np.full(len(q), np.inf)
+    tree = shapely.STRtree(shapely.linestrings(seg))
+    _, d = tree.query_nearest(shapely.points(q), return_distance=True, all_matches=False)
+    return np.asarray(d, float)
+
+
+def _hausdorff(seg_a: NDArray[np.float64], seg_b: NDArray[np.float64]) -> tuple[float, NDArray]:
+    """Symmetric Hausdorff-type distance of two segment sets (vertices and midpoints of each
+    against the segments of the other); also the worst point of ``a``."""
+    if len(seg_a) == 0 and len(seg_b) == 0:
+        return 0.0, np.zeros(2)
+    if len(seg_a) == 0 or len(seg_b) == 0:
+        pt = seg_a[0, 0] if len(seg_a) else seg_b[0, 0]
+        return math.inf, pt
+    qa = np.concatenate([seg_a[:, 0], 0.5 * (seg_a[:, 0] + seg_a[:, 1])])
+    qb = np.concatenate([seg_b[:, 0], 0.5 * (seg_b[:, 0] + seg_b[:, 1])])
+    da = _dist_points_to_segments(qa, seg_b)
+    db = _dist_points_to_segments(qb, seg_a)
+    ia, ib = int(np.argmax(da)), int(np.argmax(db))
+    if da[ia] >= db[ib]:
+        return float(da[ia]), qa[ia]
+    return float(db[ib]), qb[ib]
+
+
+# ----------------------------------------------------------------------------- verify
+def verify(
+    mesh: TetMesh,
+    stack: ContourStack,
+    *,
+    expected_components: int | None = None,
+    expected_genus: int | Sequence[int] | None = None,
+    atol: float | None = None,
+    rtol: float = 1e-9,
+    volume_band: float = 0.3,
+    allow_terraces: bool = False,
+) -> VerificationReport:
+    """Check properties P1–P12 of a tet mesh against the contour stack it represents.
+
+    Works for any tet mesh, also one whose tets straddle the slice planes (sections are
+    computed by intersecting the tets with each plane).
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Region ids must be the stack's region ids (``stack.labels[i]`` is id ``i + 1``);
+        if the mesh has a single region and the stack several, sections are compared with
+        the union of all labels.
+    stack : ContourStack
+    expected_components : int, optional
+        Number of solid (face-connected) components expected (P8).
+    expected_genus : int or sequence of int, optional
+        Total genus (int) or the sorted genus of each component (P8).
+    atol : float, optional
+        Distance below which a point is on a plane or on a contour (P3, P4, P11).
+        Default: ``1e-9 ×`` the stack size (and no less than 64 ulp of the coordinates).
+    rtol : float, default: 1e-9
+        Relative tolerance of section areas (P3), material overlaps (P12) and the
+        surface-volume identity (P7).
+    volume_band : float, default: 0.3
+        Allowed relative deviation from the trapezoid volume (P10).
+    allow_terraces : bool, default: False
+        Do not fail P4 for terraces (they are still reported).
+
+    Returns
+    -------
+    VerificationReport
+
+    Raises
+    ------
+    InvalidMeshError
+        If a tet index is out of range (nothing can be checked then).
+
+    Examples
+    --------
+    >>> from slicefem.cases import CASES                               # doctest: +SKIP
+    >>> from slicefem.meshing import reconstruct                        # doctest: +SKIP
+    >>> stack = CASES["cylinder"].build()                               # doctest: +SKIP
+    >>> rep = verify(reconstruct(stack, verify=False).mesh, stack)      # doctest: +SKIP
+    >>> rep.passed                                                      # doctest: +SKIP
+    True
+    """
+    t0 = time.perf_counter()
+    tets = np.asarray(mesh.tets, np.int64)
+    n, m = mesh.n_points, len(tets)
+    if m and (tets.min() < 0 or tets.max() >= n):
+        raise InvalidMeshError(f"tet indices must lie in [0, {n}); got [{tets.min()}, "
+                               f"{tets.max()}]")
+    atol = _default_atol(stack, mesh) if atol is None else float(atol)
+    zs = stack.z
+    # Work in coordinates centred on the stack: better conditioned far from the origin.
+    b = stack.bounds
+    centre = np.array([(b[0] + b[3]) / 2, (b[1] + b[4]) / 2, 0.0])
+    pts = np.array(mesh.points, float) - centre
+    region = _stack_regions(mesh, stack)
+    props: dict[str, PropertyResult] = {}
+
+    # ---- P1: valid tets
+    if m:
+        sign, vol, dih_rad, solid = _tet_geometry(pts, tets)
+    else:
+        sign, vol, dih_rad, solid = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)),
+                                     np.zeros((0, 4)))
+    dih = np.degrees(dih_rad)
+    bad = np.flatnonzero(sign <= 0)
+    tinv, tcnt = _row_codes(np.sort(tets, axis=1), n) if m else (np.zeros(0, np.int64),) * 2
+    dup_t = np.flatnonzero(tcnt[tinv] > 1) if m else np.zeros(0, np.int64)
+    fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
+           "min_volume": float(vol.min()) if m else None,
+           "min_dihedral_deg": float(dih.min()) if m else None,
+           "median_dihedral_deg": float(np.median(dih)) if m else None,
+           "max_dihedral_deg": float(dih.max()) if m else None}
+    ok = m > 0 and len(bad) == 0 and len(dup_t) == 0
+    if m == 0:
+        msg = "the mesh has no tets"
+    elif ok:
+        msg = (f"min volume {fig['min_volume']:.3g}, dihedral min {fig['min_dihedral_deg']:.2f}° "
+               f"median {fig['median_dihedral_deg']:.1f}°")
+    else:
+        msg = f"{len(bad)} tets with non-positive volume, {len(dup_t)} duplicate tets"
+    props["P1"] = PropertyResult("P1 valid tets", ok, fig, msg,
+                                 _where(pts[tets[np.r_[bad, dup_t]]].mean(axis=1) + centre))
+
+    # ---- faces
+    fall = tets[:, TET_FACES].reshape(-1, 3)
+    finv, fcnt = _row_codes(np.sort(fall, axis=1), n)
+    nf = len(fcnt)
+    slot_cnt = fcnt[finv] if m else np.zeros(0, np.int64)
+    order = np.argsort(finv, kind="stable")
+    starts = np.r_[0, np.cumsum(fcnt)[:-1]] if nf else np.zeros(0, np.int64)
+    two = np.flatnonzero(fcnt == 2)
+    sa, sb = order[starts[two]], order[starts[two] + 1]           # slots of internal faces
+    same_side = _perm_parity(fall[sa]) == _perm_parity(fall[sb])
+    over = np.flatnonzero(fcnt > 2)
+    bslots = np.flatnonzero(slot_cnt == 1)
+    bfaces = fall[bslots]
+    bowner = bslots // 4
+    # duplicate coordinates
+    used = np.flatnonzero(np.bincount(tets.ravel(), minlength=n) > 0)
+    pu = pts[used]
+    po = np.lexsort(pu.T[::-1])
+    same_pt = (pu[po][1:] == pu[po][:-1]).all(axis=1)
+    n_dup_pts = int(same_pt.sum())
+    dup_pt_where = _where(pu[po][1:][same_pt] + centre) if n_dup_pts else []
+    fig = {"n_faces": nf, "n_internal_faces": len(two), "n_surface_faces": len(bslots),
+           "n_faces_in_3_or_more_tets": len(over), "n_same_side_neighbours": int(same_side.sum()),
+           "n_duplicate_points": n_dup_pts}
+    ok = len(over) == 0 and not same_side.any() and n_dup_pts == 0
+    where = _where(np.r_[pts[fall[order[starts[over]]]].mean(axis=1),
+                         pts[fall[sa[same_side]]].mean(axis=1)] + centre) + dup_pt_where
+    msg = ("every face in 1 or 2 tets" if ok else
+           f"{len(over)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
+           f"side, {n_dup_pts} repeated point coordinates")
+    props["P2"] = PropertyResult("P2 conformity", ok, fig, msg, where[:_MAX_WHERE])
+
+    # ---- P3, P4, P12: sections
+    p3, p4, p12 = _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol,
+                                  allow_terraces)
+    props["P3"], props["P4"] = p3, p4
+
+    # ---- edges and manifoldness
+    eall = np.sort(tets[:, TET_EDGES].reshape(-1, 2), axis=1)
+    einv, ecnt = _row_codes(eall, n)
+    ne = len(ecnt)
+    p5, p6, surf = _check_manifold(pts, tets, region, fall, sa, sb, bslots, einv, dih_rad, solid,
+                                   centre,
+                                   multi=int((np.bincount(region) > 0).sum()) > 1)
+    props["P5"], props["P6"] = p5, p6
+
+    # ---- P7: closed and outward
+    vol_tets = float(vol.sum())
+    bp = pts[bfaces]
+    vol_surf = float(np.einsum("ij,ij->i", bp[:, 0], np.cross(bp[:, 1], bp[:, 2])).sum() / 6.0)
+    rel = abs(vol_surf - vol_tets) / max(abs(vol_tets), 1e-300)
+    directed = bfaces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    dinv, dcnt = _row_codes(directed, n)
+    rev_inv, _ = _row_codes(np.r_[directed, directed[:, ::-1]], n)
+    # each directed edge once, and its reverse present
+    d_multi = int((dcnt > 1).sum())
+    nd = len(directed)
+    rcnt = np.bincount(rev_inv, minlength=rev_inv.max(initial=-1) + 1)
+    unmatched = int((rcnt[rev_inv[:nd]] < 2).sum()) if nd else 0
+    ok = rel <= max(rtol, 1e-12) and d_multi == 0 and unmatched == 0 and m > 0
+    fig = {"volume_tets": vol_tets, "volume_surface": vol_surf, "relative_difference": rel,
+           "n_repeated_directed_edges": d_multi, "n_unmatched_directed_edges": unmatched}
+    msg = (f"surface volume = tet volume (rel. diff {rel:.1e})" if ok else
+           f"surface volume {vol_surf:.9g} vs tets {vol_tets:.9g} (rel. {rel:.1e}); "
+           f"{d_multi} repeated and {unmatched} unmatched directed surface edges")
+    w = directed[dcnt[dinv] > 1] if d_multi else np.zeros((0, 2), np.int64)
+    props["P7"] = PropertyResult("P7 closed and outward", ok, fig, msg,
+                                 _where(pts[w].mean(axis=1) + centre))
+
+    # ---- P8 topology and P9 separation
+    props["P8"], props["P9"] = _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre,
+                                               expected_components, expected_genus)
+
+    # ---- P10 volume sanity
+    props["P10"] = _check_volume(vol, region, stack, volume_band)
+
+    # ---- P11 no straddling
+    tz = pts[tets, 2]
+    lo, hi = _straddled_range(tz.min(axis=1), tz.max(axis=1), zs, atol) if m else (
+        np.zeros(0, np.int64),) * 2
+    strad = np.flatnonzero(hi > lo)
+    fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
+    ok = len(strad) == 0
+    msg = ("every tet lies within one slab" if ok else
+           f"{len(strad)} tets ({100 * fig['fraction']:.1f}%) straddle a slice plane")
+    props["P11"] = PropertyResult("P11 no straddling", ok, fig, msg,
+                                  _where(pts[tets[strad]].mean(axis=1) + centre))
+    props["P12"] = p12
+
+    counts = {"n_points": n, "n_tets": m, "n_faces": nf, "n_edges": ne,
+              "n_surface_faces": len(bslots), "n_slices": stack.n_slices,
+              "n_regions": int((np.bincount(region) > 0).sum()) if m else 0, "atol": atol}
+    return VerificationReport(props, mesh_fingerprint(mesh), counts, time.perf_counter() - t0)
+
+
+def _stack_regions(mesh: TetMesh, stack: ContourStack) -> NDArray[np.int64]:
+    """Region ids of the mesh in the stack's numbering (by name when the names match)."""
+    region = np.asarray(mesh.region, np.int64)
+    names = {int(r): mesh.region_names.get(int(r), "")
+             for r in np.flatnonzero(np.bincount(region) > 0)} if len(region) else {}
+    if names and all(v in stack.labels for v in names.values()):
+        lut = np.zeros(max(names) + 1, np.int64)
+        for r, v in names.items():
+            lut[r] = stack.labels.index(v) + 1
+        return lut[region]
+    return region
+
+
+def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol,  # noqa: ANN001
+                    allow_terraces):  # noqa: ANN001, ANN202
+    zs = stack.z
+    n_lab = stack.n_regions
+    union_mode = int((np.bincount(region) > 0).sum()) == 1 and n_lab > 1
+    reg_used = np.ones_like(region) if union_mode else region
+    tri, reg, sl, _n_in, dup, _ = _section_triangles(pts, tets, reg_used, zs, atol)
+    nr = int(max(reg.max(initial=0), n_lab)) + 1
+    key = sl * nr + reg
+    order = np.argsort(key, kind="stable")
+    ks, _, _, _, starts = _uniq(key[order])
+    ends = np.r_[starts[1:], len(order)]
+    groups = {(int(k // nr), int(k % nr)): order[a:b] for k, a, b in zip(ks, starts, ends)}
+    off = centre[:2]
+    per_slice = []
+    worst_rel, worst_sym, worst_h = 0.0, 0.0, 0.0
+    where3: list[list[float]] = []
+    where4: list[list[float]] = []
+    where12: list[list[float]] = []
+    overlaps = []
+    sections: list[dict[int, shapely.Geometry]] = []
+    for k, s in enumerate(stack.slices):
+        rp = s.region_polygons()
+        if union_mode:
+            rp = {1: shapely.union_all(list(rp.values()))} if rp else {}
+        rp = {r: shapely.transform(g, lambda c: c - off) for r, g in rp.items()}
+        labels_here = sorted(set(rp) | {r for (kk, r) in groups if kk == k})
+        sec_k = {}
+        for r in labels_here:
+            idx = groups.get((k, r), np.zeros(0, np.int64))
+            S = _union(tri[idx])
+            sec_k[r] = S
+            R = rp.get(r, shapely.Polygon())
+            a_in, a_me = float(R.area), float(S.area)
+            ref = a_in if a_in > 0 else max(a_me, 1e-300)
+            rel = abs(a_me - a_in) / ref
+            sym = float(shapely.symmetric_difference(S, R).area) / ref if (a_in or a_me) else 0.0
+            h, hp = _hausdorff(_segments(S), _segments(R))
+            per_slice.append({"slice": k, "z": float(s.z), "region": r, "area_input": a_in,
+                              "area_mesh": a_me, "area_rel_error": rel, "symdiff_rel": sym,
+                              "hausdorff": h})
+            worst_rel, worst_sym, worst_h = max(worst_rel, rel), max(worst_sym, sym), max(
+                worst_h, h)
+            if (rel > rtol or sym > rtol) and len(where3) < _MAX_WHERE:
+                d = shapely.symmetric_difference(S, R)
+                c = d.representative_point() if not d.is_empty else shapely.Point(0, 0)
+                where3.append([c.x + off[0], c.y + off[1], float(s.z)])
+            if h > atol and len(where4) < _MAX_WHERE and math.isfinite(h):
+                where4.append([hp[0] + off[0], hp[1] + off[1], float(s.z)])
+        sections.append(sec_k)
+        # P12: pairwise overlap of regions' sections
+        rs = sorted(sec_k)
+        for i, r1 in enumerate(rs):
+            for r2 in rs[i + 1:]:
+                inter = shapely.intersection(sec_k[r1], sec_k[r2])
+                a = float(inter.area)
+                ref = max(min(sec_k[r1].area, sec_k[r2].area), 1e-300)
+                if a > rtol * ref:
+                    overlaps.append({"slice": k, "regions": [r1, r2], "area": a})
+                    if len(where12) < _MAX_WHERE:
+                        c = inter.representative_point()
+                        where12.append([c.x + off[0], c.y + off[1], float(s.z)])
+    ok3 = worst_rel <= rtol and worst_sym <= rtol
+    fig3 = {"max_area_rel_error": worst_rel, "max_symdiff_rel": worst_sym,
+            "max_hausdorff": worst_h, "compared": "union of labels" if union_mode else "per label",
+            "per_slice": per_slice}
+    bad3 = [d for d in per_slice if d["area_rel_error"] > rtol or d["symdiff_rel"] > rtol]
+    if ok3:
+        msg3 = f"{len(per_slice)} sections, max area error {worst_rel:.1e}, sym. diff {worst_sym:.1e}"
+    else:
+        d = max(bad3, key=lambda d: d["symdiff_rel"] + d["area_rel_error"])
+        msg3 = (f"{len(bad3)} of {len(per_slice)} sections differ; worst slice {d['slice']} "
+                f"(z={d['z']:g}) region {d['region']}: area {d['area_mesh']:.9g} vs input "
+                f"{d['area_input']:.9g}, sym. diff {d['symdiff_rel']:.2e} × area")
+    p3 = PropertyResult("P3 exact sections", ok3, fig3, msg3, where3)
+
+    # P4: boundary on contours + terraces
+    terr_area, terr_where, n_terr = _terraces(pts, bfaces, bowner, stack, atol, off)
+    ok4 = worst_h <= atol and (allow_terraces or n_terr == 0)
+    fig4 = {"max_hausdorff": worst_h, "atol": atol, "n_terrace_faces": n_terr,
+            "terrace_area": terr_area}
+    if ok4:
+        msg4 = f"section boundary within {worst_h:.1e} of the contours" + (
+            f"; {n_terr} terrace faces (allowed)" if n_terr else "; no terraces")
+    else:
+        msg4 = (f"section boundary up to {worst_h:.3g} from the contours (atol {atol:.1e}); "
+                f"{n_terr} terrace faces, area {terr_area:.3g}")
+    p4 = PropertyResult("P4 boundary on contours", ok4, fig4, msg4,
+                        (where4 + terr_where)[:_MAX_WHERE])
+
+    ok12 = not overlaps and len(dup) == 0
+    fig12 = {"n_overlaps": len(overlaps), "overlaps": overlaps[:50],
+             "n_faces_claimed_twice": len(dup)}
+    msg12 = ("no overlap between regions" if ok12 else
+             f"{len(overlaps)} overlapping region pairs in slices, {len(dup)} in-plane faces "
+             "claimed by two regions")
+    if len(dup):
+        where12 += _where(pts[tets[dup // 4]].mean(axis=1) + centre)
+    p12 = PropertyResult("P12 materials", ok12, fig12, msg12, where12[:_MAX_WHERE])
+    return p3, p4, p12
+
+
+def _terraces(pts, bfaces, bowner, stack, atol, off):  # noqa: ANN001, ANN202
+    """Surface faces lying in a slice plane that are not caps.
+
+    A face in plane ``k`` exposed on one side is a cap when the whole input piece (connected
+    polygon of its label... of the union of labels) it lies in is exposed on that side,
+    or when ``k`` is the first (below) / last (above) slice. Otherwise it is a terrace.
+    """
+    zs = stack.z
+    ps = _point_slice(pts[:, 2], zs, atol)
+    fs = ps[bfaces]
+    inpl = (fs[:, 0] >= 0) & (fs[:, 0] == fs[:, 1]) & (fs[:, 0] == fs[:, 2])
+    if not inpl.any():
+        return 0.0, [], 0
+    fi = np.flatnonzero(inpl)
+    k = fs[fi, 0]
+    p = pts[bfaces[fi]]
+    # outward normal z tells the exposed side (+1: exposed above)
+    nz = _tri_areas(p[:, :, :2])
+    side = np.sign(nz).astype(np.int64)
+    cap_end = ((k == 0) & (side < 0)) | ((k == len(zs) - 1) & (side > 0))
+    cand = np.flatnonzero(~cap_end)
+    if len(cand) == 0:
+        return 0.0, [], 0
+    area = np.abs(nz)
+    cen = p[:, :, :2].mean(axis=1)
+    terr = np.zeros(len(fi), bool)
+    for kk in sorted(set(k[cand].tolist())):
+        s = stack.slices[int(kk)]
+        rp = s.region_polygons()
+        if not rp:
+            terr[cand[k[cand] == kk]] = True
+            continue
+        pieces = shapely.get_parts(shapely.union_all(list(rp.values())))
+        pieces = shapely.transform(pieces, lambda c: c - off)
+        for sd in (-1, 1):
+            sel = cand[(k[cand] == kk) & (side[cand] == sd)]
+            if len(sel) == 0:
+                continue
+            inside = np.zeros(len(sel), bool)
+            for piece in pieces:
+                shapely.prepare(piece)
+                inn = shapely.contains_xy(piece, cen[sel, 0], cen[sel, 1])
+                inside |= inn
+                exposed = float(area[sel[inn]].sum())
+                if exposed < (1.0 - 1e-9) * piece.area:
+                    terr[sel[inn]] = True
+            terr[sel[~inside]] = True  # exposed outside every input region
+    ti = fi[terr]
+    w = _where(pts[bfaces[ti]].mean(axis=1) + np.r_[off, 0.0])
+    return float(area[terr].sum()), w, int(terr.sum())
+
+
+def _check_manifold(pts, tets, region, fall, sa, sb, bslots, einv, dih, solid, centre, *,
+                    multi):  # noqa: ANN001, ANN202
+    """P5 and P6 on the whole mesh and, with several regions, per region.
+
+    Edges: the surface faces at an edge are 2 per fan of tets around it, and the dihedral
+    angles of its tets sum to 2π for a ring; so an edge is manifold iff it has 0 surface
+    faces and angle sum 2π (one ring), or 2 surface faces and angle sum < 2π (one fan).
+    Vertices: likewise with solid angles (4π for an interior vertex) and the number of
+    umbrellas of surface faces (connected components of the faces around it).
+    """
+    m = len(tets)
+    ta, tb = sa // 4, sb // 4
+    fa, fb = sa % 4, sb % 4
+    ge = einv.reshape(m, 6) if m else np.zeros((0, 6), np.int64)
+    bfaces = fall[bslots]
+    bowner = bslots // 4
+    gsurf = _face_edge_ids(bfaces, tets, ge, bowner, bslots % 4)
+    n = len(pts)
+    two_pi, four_pi = 2.0 * np.pi, 4.0 * np.pi
+    tol = 1e-6
+
+    results = {}
+    for scope in (["all", "region"] if multi else ["all"]):
+        if scope == "all":
+            sfaces, sedges, sowner = bfaces, gsurf, bowner
+            rmul = 1
+            ekey, vkey = einv, tets.ravel()
+            sek = sedges.ravel()
+            svk = sfaces.ravel()
+        else:
+            iface = region[ta] != region[tb]
+            # region surface: true surface faces plus both sides of every interface face
+            sfaces = np.concatenate([bfaces, fall[sa[iface]], fall[sb[iface]]])
+            sedges = np.concatenate([
+                gsurf, _face_edge_ids(fall[sa[iface]], tets, ge, ta[iface], fa[iface]),
+                _face_edge_ids(fall[sb[iface]], tets, ge, tb[iface], fb[iface])])
+            sowner = np.concatenate([bowner, ta[iface], tb[iface]])
+            rmul = int(region.max()) + 1
+            ekey = einv * rmul + np.repeat(region, 6)
+            vkey = tets.ravel() * rmul + np.repeat(region, 4)
+            sek = sedges.ravel() * rmul + np.repeat(region[sowner], 3)
+            svk = sfaces.ravel() * rmul + np.repeat(region[sowner], 3)
+        ne_k = int(einv.max(initial=-1) + 1) * rmul
+        nv_k = n * rmul
+        esum = np.bincount(ekey, weights=dih.ravel(), minlength=ne_k)
+        epresent = np.bincount(ekey, minlength=ne_k) > 0
+        bcount = np.bincount(sek, minlength=ne_k)
+        bad_e = epresent & ~(((bcount == 0) & (np.abs(esum - two_pi) <= tol))
+                             | ((bcount == 2) & (esum < two_pi - tol)))
+        vsum = np.bincount(vkey, weights=solid.ravel(), minlength=nv_k)
+        vpresent = np.bincount(vkey, minlength=nv_k) > 0
+        # umbrellas: nodes (surface face, corner) 3 f + c; linked through shared surface edges
+        nF = len(sfaces)
+        if nF:
+            o = np.argsort(sek, kind="stable")
+            # link the two faces of each manifold surface edge (none across a singular edge)
+            same = (sek[o][1:] == sek[o][:-1]) & (bcount[sek[o][1:]] == 2)
+            e1, e2 = o[:-1][same], o[1:][same]             # consecutive face-edge slots
+            f1, c1 = e1 // 3, e1 % 3
+            f2, c2 = e2 // 3, e2 % 3
+            d1 = (c1 + 1) % 3
+            d2 = (c2 + 1) % 3
+            u1 = sfaces[f1, c1]
+            # face-edge slot c joins corners c and c+1; match the same vertex in the other face
+            cu2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + c2, 3 * f2 + d2)
+            cw2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + d2, 3 * f2 + c2)
+            lab_u = _n_components(3 * nF, np.r_[3 * f1 + c1, 3 * f1 + d1], np.r_[cu2, cw2])
+            n_umb = _groups_per_key(svk, lab_u, nv_k)
+        else:
+            n_umb = np.zeros(nv_k, np.int64)
+        bad_v = vpresent & ~(((n_umb == 0) & (np.abs(vsum - four_pi) <= tol))
+                             | ((n_umb == 1) & (vsum < four_pi - tol)))
+        be = np.flatnonzero(bad_e)
+        bv = np.flatnonzero(bad_v)
+        # coordinates: an edge via its first tet slot
+        if len(be):
+            first = np.full(ne_k, -1, np.int64)
+            first[ekey[::-1]] = np.arange(len(ekey))[::-1]
+            sl = first[be[:_MAX_WHERE]]
+            ew = pts[tets[(sl // 6)[:, None], TET_EDGES[sl % 6]]].mean(axis=1)
+        else:
+            ew = np.zeros((0, 3))
+        results[scope] = {
+            "n_edges": len(be), "n_edges_bad_face_count": int(
+                (epresent & (bcount != 0) & (bcount != 2)).sum()),
+            "n_vertices": len(bv), "n_vertices_multi_umbrella": int((n_umb > 1).sum()),
+            "edge_where": ew, "vert_where": pts[bv[:_MAX_WHERE] // rmul]}
+    a = results["all"]
+    r = results.get("region")
+    fig5 = {"n_non_manifold_edges": a["n_edges"],
+            "n_edges_bad_face_count": a["n_edges_bad_face_count"]}
+    fig6 = {"n_non_manifold_vertices": a["n_vertices"],
+            "n_vertices_multi_umbrella": a["n_vertices_multi_umbrella"]}
+    w5, w6 = list(a["edge_where"]), list(a["vert_where"])
+    if r is not None:
+        fig5["per_region_non_manifold_edges"] = r["n_edges"]
+        fig6["per_region_non_manifold_vertices"] = r["n_vertices"]
+        w5 += list(r["edge_where"])
+        w6 += list(r["vert_where"])
+    surf = {"bfaces": bfaces, "gsurf": gsurf}
+    n5 = fig5["n_non_manifold_edges"] + fig5.get("per_region_non_manifold_edges", 0)
+    n6 = fig6["n_non_manifold_vertices"] + fig6.get("per_region_non_manifold_vertices", 0)
+    reg_note5 = (f" ({fig5['per_region_non_manifold_edges']} on region surfaces)"
+                 if r is not None else "")
+    reg_note6 = (f" ({fig6['per_region_non_manifold_vertices']} on region surfaces)"
+                 if r is not None else "")
+    p5 = PropertyResult("P5 edge-manifold", n5 == 0, fig5,
+                        "every surface edge in 2 faces, one fan per edge" if n5 == 0 else
+                        f"{fig5['n_non_manifold_edges']} non-manifold edges{reg_note5}",
+                        _where(np.array(w5).reshape(-1, 3) + centre) if w5 else [])
+    p6 = PropertyResult("P6 vertex-manifold", n6 == 0, fig6,
+                        "one umbrella and one tet star per vertex" if n6 == 0 else
+                        f"{fig6['n_non_manifold_vertices']} non-manifold vertices{reg_note6}",
+                        _where(np.array(w6).reshape(-1, 3) + centre) if w6 else [])
+    return p5, p6, surf
+
+
+def _face_edge_ids(faces, tets, ge, owner, lface):  # noqa: ANN001, ANN202
+    """Global edge ids of face edges (0-1, 1-2, 2-0 of each oriented face row)."""
+    if len(faces) == 0:
+        return np.zeros((0, 3), np.int64)
+    fe = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2), axis=2)
+    loc = _FACE_EDGES[lface]
+    gloc = ge[owner[:, None], loc]
+    le = np.sort(tets[owner[:, None, None], TET_EDGES[loc]], axis=2)
+    match = (le[:, None, :, :] == fe[:, :, None, :]).all(axis=3)
+    return (gloc[:, None, :] * match).sum(axis=2)
+
+
+def _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre, exp_comp, exp_genus):  # noqa: ANN001, ANN202
+    m = len(tets)
+    ta, tb = sa // 4, sb // 4
+    comp = _n_components(m, ta, tb)
+    n_comp = int(comp.max(initial=-1)) + 1
+    # surface shells: faces connected through shared surface edges
+    gs = surf["gsurf"]
+    F = len(bfaces)
+    genus_per_comp = np.zeros(n_comp, np.int64)
+    shells_per_comp = np.zeros(n_comp, np.int64)
+    chi_ok = True
+    if F:
+        # faces of one solid component sharing an edge belong to one shell
+        ek = gs.ravel() * max(n_comp, 1) + np.repeat(comp[bowner], 3)
+        o = np.argsort(ek, kind="stable")
+        same = ek[o][1:] == ek[o][:-1]
+        shell = _n_components(F, o[:-1][same] // 3, o[1:][same] // 3)
+        n_sh = int(shell.max()) + 1
+        V = _groups_per_key(shell[np.repeat(np.arange(F), 3)], bfaces.ravel(), n_sh)
+        E = _groups_per_key(shell[np.repeat(np.arange(F), 3)], gs.ravel(), n_sh)
+        Fc = np.bincount(shell, minlength=n_sh)
+        chi = V - E + Fc
+        chi_ok = bool((chi % 2 == 0).all())
+        g_shell = (2 - chi) // 2
+        sh_comp = np.zeros(n_sh, np.int64)
+        sh_comp[shell] = comp[bowner]
+        np.add.at(genus_per_comp, sh_comp, g_shell)
+        np.add.at(shells_per_comp, sh_comp, 1)
+    genus = sorted(int(g) for g in genus_per_comp)
+    total = int(sum(genus))
+    ok = chi_ok and m > 0
+    problems = []
+    if exp_comp is not None and n_comp != int(exp_comp):
+        ok = False
+        problems.append(f"{n_comp} components, expected {int(exp_comp)}")
+    if exp_genus is not None:
+        if isinstance(exp_genus, int | np.integer):
+            if total != int(exp_genus):
+                ok = False
+                problems.append(f"total genus {total}, expected {int(exp_genus)}")
+        elif sorted(int(g) for g in exp_genus) != genus:
+            ok = False
+            problems.append(f"genus per component {genus}, expected {sorted(exp_genus)}")
+    if not chi_ok:
+        problems.append("odd Euler characteristic (non-manifold surface)")
+    vols = np.bincount(comp, weights=np.abs(_vol(pts, tets)), minlength=n_comp) if m else []
+    fig8 = {"n_components": n_comp, "genus_per_component": genus, "total_genus": total,
+            "shells_per_component": sorted(int(s) for s in shells_per_comp),
+            "component_volumes": sorted((float(v) for v in vols), reverse=True),
+            "expected_components": exp_comp, "expected_genus": exp_genus}
+    cav = int((shells_per_comp > 1).sum())
+    msg8 = (f"{n_comp} component(s), genus {genus}" + (f", {cav} with cavities" if cav else "")
+            if not problems else "; ".join(problems))
+    where8 = []
+    if not ok and n_comp:
+        where8 = _where(np.array([pts[tets[comp == c]].reshape(-1, 3).mean(axis=0)
+                                  for c in range(min(n_comp, _MAX_WHERE))]) + centre)
+    p8 = PropertyResult("P8 topology", ok, fig8, msg8, where8)
+    # P9: face-components vs vertex sharing
+    shared = np.flatnonzero(_multi_label(tets.ravel(), np.repeat(comp, 4), len(pts)))
+    ok9 = len(shared) == 0
+    fig9 = {"n_shared_vertices": len(shared), "n_components": n_comp}
+    msg9 = ("components share no vertex" if ok9 else
+            f"{len(shared)} vertices shared by different components (touching at a point or edge)")
+    p9 = PropertyResult("P9 separation", ok9, fig9, msg9, _where(pts[shared] + centre))
+    return p8, p9
+
+
+def _vol(pts, tets):  # noqa: ANN001, ANN202
+    p = pts[tets]
+    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0],
+                                                             p[:, 3] - p[:, 0])) / 6.0
+
+
+def _check_volume(vol, region, stack, band):  # noqa: ANN001, ANN202
+    zs = stack.z
+    A = stack.areas()                                   # (n_slices, n_labels)
+    h = np.diff(zs)
+    per = (h[:, None] * 0.5 * (A[:-1] + A[1:])).sum(axis=0) if len(zs) > 1 else np.zeros(
+        A.shape[1])
+    expected = float(per.sum())
+    total = float(vol.sum())
+    vols = {}
+    for i, lab in enumerate(stack.labels):
+        vols[lab] = {"mesh": float(vol[region == i + 1].sum()), "trapezoid": float(per[i])}
+    other = region > len(stack.labels)
+    if other.any():
+        vols["(other ids)"] = {"mesh": float(vol[other].sum()), "trapezoid": 0.0}
+    if expected <= 0:
+        return PropertyResult("P10 volume sanity", True,
+                              {"volume": total, "trapezoid_volume": expected, "per_label": vols},
+                              "no trapezoid reference (single slice)", [])
+    rel = (total - expected) / expected
+    ok = abs(rel) <= band
+    fig = {"volume": total, "trapezoid_volume": expected, "relative_difference": rel,
+           "band": band, "per_label": vols}
+    msg = f"volume {total:.6g} vs trapezoid {expected:.6g} ({100 * rel:+.1f}%)"
+    return PropertyResult("P10 volume sanity", ok, fig, msg, [])

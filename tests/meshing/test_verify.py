@@ -1,0 +1,370 @@
+"""verify() on hand-made meshes: exact prism stacks pass, each broken mesh fails the right
+property at the right place, and a TetGen mesh (tets straddling the slices) is measured."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import triangle
+
+from slicefem._errors import VerificationError
+from slicefem.contours import ContourStack
+from slicefem.mesh import TetMesh
+from slicefem.meshing.verify import mesh_fingerprint, slice_sections, verify
+
+
+def circle(r=1.0, n=48, cx=0.0, cy=0.0, phase=0.0):
+    t = phase + np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return np.c_[cx + r * np.cos(t), cy + r * np.sin(t)]
+
+
+def _loops_pslg(loops):
+    v = np.concatenate(loops)
+    segs, off = [], 0
+    for lp in loops:
+        k = len(lp)
+        segs.append(off + np.c_[np.arange(k), (np.arange(k) + 1) % k])
+        off += k
+    return v, np.concatenate(segs)
+
+
+def triangulate(loops, holes=(), regions=None, opts="pq30a0.02"):
+    """Triangle on the loops; returns (vertices, triangles, attribute per triangle)."""
+    v, s = _loops_pslg(loops)
+    d = {"vertices": v, "segments": s}
+    if len(holes):
+        d["holes"] = np.asarray(holes, float)
+    if regions is not None:
+        d["regions"] = np.asarray(regions, float)
+        opts += "A"
+    t = triangle.triangulate(d, opts)
+    attr = (t["triangle_attributes"].ravel().astype(int) if "triangle_attributes" in t
+            else np.ones(len(t["triangles"]), int))
+    return t["vertices"], t["triangles"], attr
+
+
+def prisms(tri_sets, nv):
+    """Tets of prisms between layers: tri_sets[k] = (tri (q, 3), region (q,)) of slab k.
+
+    Vertex ``i`` of layer ``k`` is point ``k * nv + i``; each prism is cut into 3 tets with
+    diagonals from the smaller vertex id, so neighbouring prisms agree.
+    """
+    tets, reg = [], []
+    for k, (tri, r) in enumerate(tri_sets):
+        s = np.sort(tri, axis=1)
+        a, b, c = (s[:, j] + k * nv for j in range(3))
+        A, B, C = a + nv, b + nv, c + nv
+        tets += [np.c_[a, b, c, A], np.c_[b, c, A, B], np.c_[c, A, B, C]]
+        reg += [r, r, r]
+    return np.concatenate(tets), np.concatenate(reg)
+
+
+def oriented(points, tets):
+    p = points[tets]
+    vol = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
+    tets = tets.copy()
+    tets[vol < 0] = tets[vol < 0][:, [1, 0, 2, 3]]
+    return tets
+
+
+def extrusion(v, tri_sets, zs, region_names=None):
+    """TetMesh of prisms over the 2D vertices ``v`` between consecutive heights ``zs``."""
+    nv = len(v)
+    pts = np.concatenate([np.c_[v, np.full(nv, z)] for z in zs])
+    tets, reg = prisms(tri_sets, nv)
+    used = np.unique(tets)
+    remap = np.full(len(pts), -1)
+    remap[used] = np.arange(len(used))
+    return TetMesh(pts[used], remap[oriented(pts, tets)], reg, region_names or {})
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    c = circle()
+    v, t, _ = triangulate([c])
+    zs = np.linspace(0.0, 1.0, 5)
+    mesh = extrusion(v, [(t, np.ones(len(t), int))] * (len(zs) - 1), zs)
+    stack = ContourStack.from_arrays(zs, [[c]] * len(zs))
+    return mesh, stack
+
+
+def test_prism_cylinder_passes_everything(cylinder):
+    mesh, stack = cylinder
+    rep = verify(mesh, stack, expected_components=1, expected_genus=0)
+    assert rep.passed, rep.summary()
+    assert list(rep.properties) == [f"P{i}" for i in range(1, 13)]
+    # exact sections: areas equal to the input polygon areas to rounding
+    p3 = rep["P3"].figures
+    assert p3["max_area_rel_error"] < 1e-13
+    assert p3["max_symdiff_rel"] < 1e-13
+    assert len(p3["per_slice"]) == stack.n_slices
+    # P7 compares the two volume formulas; P10 the trapezoid rule (exact for a prism)
+    assert rep["P7"].figures["volume_tets"] == pytest.approx(mesh.volume, rel=1e-12)
+    assert rep["P10"].figures["relative_difference"] == pytest.approx(0.0, abs=1e-12)
+    # the report is JSON-able and summarises on one screen
+    json.dumps(rep.to_dict())
+    text = rep.summary()
+    assert "PASSED" in text and len(text.splitlines()) < 25
+    rep.raise_if_failed()
+
+
+def test_fingerprint_ignores_numbering_but_not_geometry(cylinder, rng):
+    mesh, stack = cylinder
+    perm = rng.permutation(mesh.n_points)
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    tperm = rng.permutation(mesh.n_tets)
+    shuffled = TetMesh(mesh.points[perm], inv[mesh.tets][tperm], mesh.region[tperm])
+    assert mesh_fingerprint(shuffled) == mesh_fingerprint(mesh)
+    assert verify(shuffled, stack).fingerprint == verify(mesh, stack).fingerprint
+    moved = mesh.points.copy()
+    moved[0, 0] += 1e-12
+    assert mesh_fingerprint(TetMesh(moved, mesh.tets, mesh.region)) != mesh_fingerprint(mesh)
+
+
+def test_far_from_origin_still_exact(cylinder):
+    mesh, stack = cylinder
+    off = np.array([1e6, -1e6, 0.0])
+    far = TetMesh(mesh.points + off, mesh.tets, mesh.region)
+    c = circle()
+    fstack = ContourStack.from_arrays(stack.z, [[c + off[:2]]] * stack.n_slices)
+    rep = verify(far, fstack, expected_components=1, expected_genus=0)
+    assert rep.passed, rep.summary()
+
+
+def test_inverted_tet_fails_p1_with_its_location(cylinder):
+    mesh, stack = cylinder
+    tets = mesh.tets.copy()
+    tets[7] = tets[7][[1, 0, 2, 3]]
+    rep = verify(TetMesh(mesh.points, tets, mesh.region), stack)
+    assert not rep["P1"].passed
+    assert rep["P1"].figures["n_non_positive"] == 1
+    centroid = mesh.points[mesh.tets[7]].mean(axis=0)
+    np.testing.assert_allclose(rep["P1"].where[0], centroid, atol=1e-12)
+    # an inverted tet lies on the same side as its face neighbours
+    assert not rep["P2"].passed and rep["P2"].figures["n_same_side_neighbours"] >= 1
+    with pytest.raises(VerificationError, match=r"P1 valid tets failed.*at \(") as err:
+        rep.raise_if_failed()
+    assert err.value.report is rep
+
+
+def test_flat_tet_sign_is_exact():
+    # Four coplanar points far from the origin: the float determinant is noise; exact says 0.
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1]], float) * 0.1 + 1e6
+    p[3] = p[1] + p[2] - p[0]  # exactly representable parallelogram corner
+    mesh = TetMesh(p, [[0, 1, 2, 3], [0, 1, 2, 4]])
+    stack = ContourStack.from_arrays([1e6, 1e6 + 0.1], [[p[[0, 1, 3, 2], :2]]] * 2)
+    rep = verify(mesh, stack)
+    assert rep["P1"].figures["n_non_positive"] == 1
+
+
+def _cube_tets(origin):
+    """The 6 Kuhn tets of a unit cube at ``origin`` (8 points, conforming split)."""
+    corners = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], float)
+    paths = [(1, 2, 4), (1, 4, 2), (2, 1, 4), (2, 4, 1), (4, 1, 2), (4, 2, 1)]
+    tets = [[0, a, a + b, 7] for a, b, _ in paths]
+    return corners + origin, np.array(tets)
+
+
+def test_cubes_sharing_an_edge_fail_p5_p6_p9():
+    pa, ta = _cube_tets(np.zeros(3))
+    pb, tb = _cube_tets(np.array([1.0, 0.0, 1.0]))
+    pts = np.concatenate([pa, pb])
+    tets = np.concatenate([ta, tb + 8])
+    # weld the shared edge x=1, z=1 (points (1,0,1) and (1,1,1))
+    _, idx, inv = np.unique(pts, axis=0, return_index=True, return_inverse=True)
+    pts_u = pts[np.sort(idx)]
+    remap = np.searchsorted(np.sort(idx), idx[inv.ravel()])
+    tets = oriented(pts_u, remap[tets])
+    mesh = TetMesh(pts_u, tets)
+    sq = np.array([[0, 0], [2, 0], [2, 1], [0, 1]], float)
+    stack = ContourStack.from_arrays([0.0, 1.0, 2.0], [[sq]] * 3)
+    rep = verify(mesh, stack, expected_components=2)
+    assert rep["P1"].passed and rep["P2"].passed
+    # the volume identity holds, but the directed edges at the shared edge repeat
+    assert rep["P7"].figures["relative_difference"] < 1e-12
+    assert rep["P7"].figures["n_repeated_directed_edges"] == 2
+    assert not rep["P5"].passed and rep["P5"].figures["n_non_manifold_edges"] == 1
+    np.testing.assert_allclose(rep["P5"].where[0], [1.0, 0.5, 1.0], atol=1e-12)
+    assert not rep["P6"].passed and rep["P6"].figures["n_non_manifold_vertices"] == 2
+    assert not rep["P9"].passed and rep["P9"].figures["n_shared_vertices"] == 2
+    assert rep["P8"].passed and rep["P8"].figures["n_components"] == 2
+    assert rep["P11"].passed  # each cube lies in one slab
+
+
+def test_tets_touching_at_a_vertex_fail_p6_and_p9():
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1],
+                  [-1, 0, 0], [0, -1, 0], [0, 0, -1]], float)
+    tets = oriented(p, np.array([[0, 1, 2, 3], [0, 4, 5, 6]]))
+    tri = np.array([[0, 0], [1, 0], [0, 1]], float)
+    stack = ContourStack.from_arrays([-1.0, 0.0, 1.0], [[-tri], [tri * 0.5], [tri]])
+    rep = verify(TetMesh(p, tets), stack)
+    assert rep["P5"].passed
+    assert not rep["P6"].passed
+    np.testing.assert_allclose(rep["P6"].where[0], [0, 0, 0])
+    assert not rep["P9"].passed
+
+
+def test_section_missing_area_fails_p3_and_p4_at_that_slice(cylinder):
+    mesh, stack = cylinder
+    zs = stack.z
+    loops = [[circle()] for _ in zs]
+    loops[2] = [circle(1.05)]   # the input is larger at z[2] than the mesh
+    big = ContourStack.from_arrays(zs, loops)
+    rep = verify(mesh, big)
+    assert not rep["P3"].passed
+    bad = [d for d in rep["P3"].figures["per_slice"] if d["area_rel_error"] > 1e-9]
+    assert [d["slice"] for d in bad] == [2]
+    expected = 1 - (1 / 1.05) ** 2
+    assert bad[0]["area_rel_error"] == pytest.approx(expected, rel=1e-9)
+    assert rep["P3"].where[0][2] == zs[2]
+    assert not rep["P4"].passed
+    assert rep["P4"].figures["max_hausdorff"] == pytest.approx(0.05, rel=1e-6)
+    assert rep["P1"].passed and rep["P5"].passed and rep["P11"].passed
+
+
+def test_removed_tets_open_a_hole_in_a_section(cylinder):
+    mesh, stack = cylinder
+    # drop the tets of both slabs touching one interior vertex of the middle slice
+    zmid = stack.z[2]
+    on = np.flatnonzero(np.isclose(mesh.points[:, 2], zmid))
+    xy = mesh.points[on, :2]
+    v = on[np.argmin(np.hypot(*xy.T))]
+    keep = ~(mesh.tets == v).any(axis=1)
+    rep = verify(mesh.selected(keep), stack)
+    assert not rep["P3"].passed
+    assert not rep["P8"].passed or rep["P8"].figures["total_genus"] == 0
+    worst = max(rep["P3"].figures["per_slice"], key=lambda d: d["area_rel_error"])
+    assert worst["slice"] == 2
+
+
+def test_annulus_genus_one():
+    outer, inner = circle(1.0), circle(0.5, 32)[::-1]
+    v, t, _ = triangulate([outer, inner], holes=[[0.0, 0.0]])
+    zs = np.linspace(0, 1, 4)
+    mesh = extrusion(v, [(t, np.ones(len(t), int))] * 3, zs)
+    stack = ContourStack.from_arrays(zs, [[outer, inner]] * 4)
+    assert verify(mesh, stack, expected_components=1, expected_genus=1).passed
+    rep = verify(mesh, stack, expected_genus=0)
+    assert not rep["P8"].passed and rep["P8"].figures["genus_per_component"] == [1]
+
+
+def _two_materials():
+    outer, inner = circle(1.0, 48), circle(0.5, 32)
+    v, t, attr = triangulate([outer, inner], regions=[[0.0, 0.0, 1, 0], [0.75, 0.0, 2, 0]])
+    zs = np.linspace(0, 1, 4)
+    mesh = extrusion(v, [(t, attr)] * 3, zs, {1: "core", 2: "shell"})
+    stack = ContourStack.from_arrays(zs, [[outer, inner]] * 4, [["shell", "core"]] * 4,
+                                     label_order=["core", "shell"])
+    return mesh, stack
+
+
+def test_two_materials_share_their_interface():
+    mesh, stack = _two_materials()
+    rep = verify(mesh, stack, expected_components=1, expected_genus=0)
+    assert rep.passed, rep.summary()
+    per = rep["P3"].figures["per_slice"]
+    assert {d["region"] for d in per} == {1, 2}
+    assert rep["P5"].figures["per_region_non_manifold_edges"] == 0
+    vols = rep["P10"].figures["per_label"]
+    assert vols["core"]["mesh"] == pytest.approx(vols["core"]["trapezoid"], rel=1e-12)
+
+
+def test_overlapping_materials_fail_p12():
+    mesh, stack = _two_materials()
+    core = mesh.region == 1
+    # the core tets once more, claimed by the shell as well
+    tets = np.concatenate([mesh.tets, mesh.tets[core]])
+    reg = np.r_[mesh.region, np.full(core.sum(), 2)]
+    rep = verify(TetMesh(mesh.points, tets, reg, mesh.region_names), stack)
+    assert not rep["P12"].passed and rep["P12"].figures["n_overlaps"] >= 1
+    assert not rep["P2"].passed and not rep["P1"].passed   # faces in 4 tets, duplicate tets
+
+
+def test_swapped_materials_fail_p3():
+    mesh, stack = _two_materials()
+    rep = verify(TetMesh(mesh.points, mesh.tets, 3 - mesh.region, {1: "a", 2: "b"}), stack)
+    assert not rep["P3"].passed
+    assert rep["P12"].passed
+
+
+def test_terrace_is_reported_and_a_branch_end_cap_is_not():
+    big, small = circle(1.0, 48), circle(0.5, 32)
+    v, t, attr = triangulate([big, small], regions=[[0.0, 0.0, 1, 0], [0.75, 0.0, 2, 0]])
+    zs = np.array([0.0, 1.0, 2.0])
+    inner = attr == 1
+    # slab 0: whole disc; slab 1: only the small disc -> the annulus at z=1 is a terrace
+    mesh = extrusion(v, [(t, np.ones(len(t), int)), (t[inner], np.ones(inner.sum(), int))], zs)
+    stack = ContourStack.from_arrays(zs, [[big], [big], [small]])
+    rep = verify(mesh, stack)
+    assert rep["P3"].passed
+    assert not rep["P4"].passed
+    f = rep["P4"].figures
+    assert f["terrace_area"] == pytest.approx(ContourStack.from_arrays(
+        [0, 1], [[big, small]] * 2).areas()[0, 0], rel=1e-12)
+    assert 0.5 < np.hypot(*rep["P4"].where[0][:2]) < 1.0 and rep["P4"].where[0][2] == 1.0
+    assert verify(mesh, stack, allow_terraces=True)["P4"].passed
+
+
+def test_branch_end_cap_and_two_towers():
+    a, b = circle(0.4, 24, cx=-1.0), circle(0.4, 24, cx=1.0)
+    v, t, attr = triangulate([a, b], regions=[[-1.0, 0, 1, 0], [1.0, 0, 2, 0]])
+    zs = np.array([0.0, 1.0, 2.0])
+    one = np.ones(len(t), int)
+    # tower a spans both slabs, tower b only the first: its top at z=1 is a cap
+    mesh = extrusion(v, [(t, one), (t[attr == 1], one[attr == 1])], zs)
+    stack = ContourStack.from_arrays(zs, [[a, b], [a, b], [a]])
+    rep = verify(mesh, stack, expected_components=2, expected_genus=[0, 0])
+    assert rep.passed, rep.summary()
+    assert rep["P4"].figures["n_terrace_faces"] == 0
+
+
+def test_tetgen_cylinder_straddles_and_is_measured():
+    tetgen = pytest.importorskip("tetgen")
+    n, H = 32, 1.0
+    ring = circle(1.0, n)
+    pts = np.r_[np.c_[ring, np.zeros(n)], np.c_[ring, np.full(n, H)], [[0, 0, 0], [0, 0, H]]]
+    i = np.arange(n)
+    j = (i + 1) % n
+    faces = np.r_[np.c_[i, j, n + j], np.c_[i, n + j, n + i],            # sides
+                  np.c_[j, i, np.full(n, 2 * n)], np.c_[n + i, n + j, np.full(n, 2 * n + 1)]]
+    tg = tetgen.TetGen(pts, faces.astype(np.int32))
+    nodes, elems = tg.tetrahedralize(quality=True, minratio=1.5, maxvolume=0.002)[:2]
+    mesh = TetMesh(nodes, oriented(nodes, elems.astype(np.int64)))
+    zs = np.linspace(0, H, 6)
+    fine = circle(1.0, 128)                       # the "true" contours are finer
+    stack = ContourStack.from_arrays(zs, [[fine]] * len(zs))
+    rep = verify(mesh, stack, expected_components=1, expected_genus=0)
+    for k in ("P1", "P2", "P5", "P6", "P7", "P8", "P9", "P10", "P12"):
+        assert rep[k].passed, (k, rep.summary())
+    assert not rep["P11"].passed and rep["P11"].figures["n_straddling"] > 0
+    # sections of the 32-gon against the 128-gon: close, not exact
+    area32 = 0.5 * n * np.sin(2 * np.pi / n)
+    area128 = 0.5 * 128 * np.sin(2 * np.pi / 128)
+    err = rep["P3"].figures["max_area_rel_error"]
+    assert err == pytest.approx(1 - area32 / area128, rel=1e-6)
+    assert not rep["P3"].passed
+    assert verify(mesh, stack, rtol=2e-2)["P3"].passed
+    # the section polygons of the straddling tets really are the 32-gon at every height
+    secs = slice_sections(mesh, stack)
+    for k in range(1, len(zs) - 1):
+        assert secs[k][1].area == pytest.approx(area32, rel=1e-12)
+    sag = 1 - np.cos(np.pi / n)
+    assert rep["P4"].figures["max_hausdorff"] == pytest.approx(sag, rel=0.05)
+    assert verify(mesh, stack, atol=1.1 * sag, rtol=2e-2, allow_terraces=True)["P4"].passed
+
+
+def test_single_region_mesh_is_compared_with_the_union_of_labels():
+    mesh, stack = _two_materials()
+    one = TetMesh(mesh.points, mesh.tets)
+    rep = verify(one, stack)
+    assert rep["P3"].passed and rep["P3"].figures["compared"] == "union of labels"
+
+
+def test_empty_mesh_fails_cleanly(cylinder):
+    _, stack = cylinder
+    rep = verify(TetMesh(np.zeros((0, 3)), np.zeros((0, 4), np.int64)), stack)
+    assert not rep.passed and not rep["P1"].passed
+    json.dumps(rep.to_dict())
