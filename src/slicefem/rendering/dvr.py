@@ -219,8 +219,10 @@ def build_vtk_volume(layer: VolumeLayer, mapper_name: str):
     return actor
 
 
-def set_camera(renderer, camera: ParallelCamera, bounds: NDArray) -> None:
-    """Put ``camera`` on a VTK renderer (parallel projection)."""
+def set_camera(renderer, camera: ParallelCamera, bounds: NDArray) -> tuple[float, float, float]:
+    """Put ``camera`` on a VTK renderer (parallel projection); returns
+    ``(eye distance, near, far)`` so that a z-buffer value ``z`` is at depth
+    ``near + z * (far - near) - distance`` from the focal plane."""
     cam = renderer.GetActiveCamera()
     cam.ParallelProjectionOn()
     b = np.asarray(bounds, dtype=float)
@@ -231,6 +233,7 @@ def set_camera(renderer, camera: ParallelCamera, bounds: NDArray) -> None:
     cam.SetViewUp(*camera.up)
     cam.SetParallelScale(camera.parallel_scale)
     cam.SetClippingRange(1e-3 * dist, 3.0 * dist)
+    return dist, 1e-3 * dist, 3.0 * dist
 
 
 def vtk_render_volume(layer: VolumeLayer | ImageVolume, tf=None, camera: ParallelCamera | None = None,
