@@ -1,0 +1,229 @@
+"""Classification of slice simplices and of slab tetrahedra (spec §1.3–§1.8, §3).
+
+Class codes, per material and for the union of all materials ("solid"):
+``EXTERNAL = 0``, ``CONTOUR = 1``, ``INTERNAL = 2``. Row 0 of every class table is the
+union, row ``m`` material ``m``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from slicefem.contours import Slice
+
+__all__ = ["EXTERNAL", "CONTOUR", "INTERNAL", "SliceClasses", "classify_slice", "edge_keys"]
+
+EXTERNAL, CONTOUR, INTERNAL = 0, 1, 2
+_EDGES = np.array([[0, 1], [1, 2], [2, 0]])
+
+
+def edge_keys(e: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """Keys of undirected edges ``(k, 2)`` on ``n`` vertices."""
+    return np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+
+
+def tri_keys(t: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """Keys of unordered triangles ``(k, 3)`` on ``n`` vertices (``n**3 < 2**63``)."""
+    s = np.sort(t, axis=1)
+    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+
+
+@dataclass(frozen=True, slots=True)
+class SliceClasses:
+    """Classes of the simplices of one slice triangulation (local vertex indices).
+
+    Attributes
+    ----------
+    n : int
+        Number of vertices.
+    tri : (t, 3) int
+        Triangles.
+    tri_key : (t,) int
+        Sorted keys of ``tri`` (``tri`` is stored in key order).
+    tri_fill : (t,) int
+        Region id of each triangle (0 = void).
+    edge_key : (e,) int
+        Sorted keys of the edges.
+    tri_cls, edge_cls, vert_cls : (R + 1, ·) int8
+        Class codes; row 0 the union of materials, row ``m`` material ``m``.
+    vert_blob : (n,) int
+        Solid connected component ("blob") of each vertex, -1 for void vertices.
+    n_blobs : int
+    blob_polygons : list of shapely geometry
+        The polygon of each blob.
+    missing : (k, 2) int
+        Contour sub-edges that are not edges of the triangulation (must be empty).
+    """
+
+    n: int
+    tri: NDArray[np.int64]
+    tri_key: NDArray[np.int64]
+    tri_fill: NDArray[np.int64]
+    edge_key: NDArray[np.int64]
+    tri_cls: NDArray[np.int8]
+    edge_cls: NDArray[np.int8]
+    vert_cls: NDArray[np.int8]
+    vert_blob: NDArray[np.int64]
+    n_blobs: int
+    blob_polygons: list
+    missing: NDArray[np.int64]
+
+    def lookup_tri(self, t: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Index of each triangle ``(k, 3)`` (local ids); raises if one is absent."""
+        key = tri_keys(t, self.n)
+        i = np.searchsorted(self.tri_key, key)
+        i = np.minimum(i, len(self.tri_key) - 1)
+        if not np.array_equal(self.tri_key[i], key):
+            raise LookupError("a slab face is not a triangle of the slice triangulation")
+        return i
+
+    def lookup_edge(self, e: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Index of each edge ``(k, 2)`` (local ids); raises if one is absent."""
+        key = edge_keys(e, self.n)
+        i = np.minimum(np.searchsorted(self.edge_key, key), len(self.edge_key) - 1)
+        if not np.array_equal(self.edge_key[i], key):
+            raise LookupError("a slab edge is not an edge of the slice triangulation")
+        return i
+
+
+def classify_slice(
+    tri: NDArray[np.int64],
+    xy: NDArray[np.float64],
+    contour_edges: NDArray[np.int64],
+    ref_tri: NDArray[np.int64],
+    ref_fill: NDArray[np.int64],
+    sl: Slice,
+    n_regions: int,
+) -> SliceClasses:
+    """Fill, classes and blobs of a slice triangulation (flood fill over non-contour edges).
+
+    Parameters
+    ----------
+    tri : (t, 3) int
+        The slice triangulation (local ids), read from the slab Delaunay.
+    xy : (n, 2) float
+        Slice points.
+    contour_edges : (k, 2) int
+        Contour sub-edges.
+    ref_tri, ref_fill : (r, 3) int, (r,) int
+        A reference triangulation with fills (Triangle's); each face component takes the
+        majority fill of its triangles found there, else a point-in-polygon test.
+    sl : Slice
+    n_regions : int
+    """
+    n = len(xy)
+    tri = np.asarray(tri, dtype=np.int64)
+    key = tri_keys(tri, n)
+    order = np.argsort(key, kind="stable")
+    tri, key = tri[order], key[order]
+    T = len(tri)
+    e = tri[:, _EDGES].reshape(-1, 2)
+    ek = edge_keys(e, n)
+    edge_key, inv = np.unique(ek, return_inverse=True)
+    E = len(edge_key)
+    side_tri = np.repeat(np.arange(T), 3)
+    # the (at most two) triangles of each edge
+    o = np.argsort(inv, kind="stable")
+    inv_s, tri_s = inv[o], side_tri[o]
+    first = np.searchsorted(inv_s, np.arange(E), "left")
+    count = np.bincount(inv, minlength=E)
+    t0 = tri_s[first]
+    t1 = np.where(count == 2, tri_s[np.minimum(first + 1, len(tri_s) - 1)], -1)
+    ck = np.unique(edge_keys(contour_edges, n)) if len(contour_edges) else np.empty(0, np.int64)
+    pos = np.minimum(np.searchsorted(edge_key, ck), max(E - 1, 0))
+    present = edge_key[pos] == ck if E else np.zeros(len(ck), bool)
+    missing_key = ck[~present]
+    missing = np.c_[missing_key // n, missing_key % n]
+    is_contour = np.zeros(E, bool)
+    is_contour[pos[present]] = True
+    inner = count == 2
+    # -- fills: components of triangles across non-contour edges
+    link = inner & ~is_contour
+    g = coo_matrix((np.ones(int(link.sum())), (t0[link], t1[link])), shape=(T, T))
+    n_comp, comp = connected_components(g, directed=False)
+    fill_comp = np.full(n_comp, -1, dtype=np.int64)
+    rk = tri_keys(ref_tri, n)
+    ro = np.argsort(rk)
+    rk, rf = rk[ro], ref_fill[ro]
+    j = np.minimum(np.searchsorted(rk, key), len(rk) - 1)
+    hit = rk[j] == key
+    if hit.any():
+        votes = np.zeros((n_comp, n_regions + 1), dtype=np.int64)
+        np.add.at(votes, (comp[hit], np.clip(rf[j[hit]], 0, n_regions)), 1)
+        has = votes.sum(1) > 0
+        fill_comp[has] = np.argmax(votes[has], axis=1)
+    lost = np.flatnonzero(fill_comp < 0)
+    if len(lost):
+        p = xy[tri]
+        d1, d2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        area = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+        # largest triangle of each lost component
+        idx = np.flatnonzero(np.isin(comp, lost))
+        idx = idx[np.lexsort((-area[idx], comp[idx]))]
+        _, first = np.unique(comp[idx], return_index=True)
+        ts = idx[first]
+        cen = p[ts].mean(axis=1)
+        fill_comp[lost] = sl.region_at(cen[:, 0], cen[:, 1])
+    tri_fill = fill_comp[comp]
+    # -- classes
+    R = n_regions
+    fa = tri_fill[t0]
+    fb = np.where(t1 >= 0, tri_fill[np.maximum(t1, 0)], 0)
+    tri_cls = np.zeros((R + 1, T), np.int8)
+    edge_cls = np.zeros((R + 1, E), np.int8)
+    tri_cls[0] = INTERNAL * (tri_fill > 0)
+    sa, sb = fa > 0, fb > 0
+    edge_cls[0] = np.where(sa & sb, INTERNAL, np.where(sa ^ sb, CONTOUR, EXTERNAL))
+    has = np.zeros((n, R + 1), bool)
+    has[tri.ravel(), np.repeat(tri_fill, 3)] = True
+    hull = ~inner
+    he = np.c_[edge_key[hull] // n, edge_key[hull] % n].ravel()
+    has[he, 0] = True
+    n_kinds = has.sum(1)
+    vert_cls = np.zeros((R + 1, n), np.int8)
+    solid = has[:, 1:].any(1)
+    vert_cls[0] = np.where(solid & ~has[:, 0], INTERNAL, np.where(solid, CONTOUR, EXTERNAL))
+    for m in range(1, R + 1):
+        tri_cls[m] = INTERNAL * (tri_fill == m)
+        ma, mb = fa == m, fb == m
+        edge_cls[m] = np.where(ma & mb, INTERNAL, np.where(ma ^ mb, CONTOUR, EXTERNAL))
+        vert_cls[m] = np.where(has[:, m] & (n_kinds == 1), INTERNAL,
+                               np.where(has[:, m], CONTOUR, EXTERNAL))
+    # -- blobs: components of solid triangles across edges with solid on both sides
+    link = inner & sa & sb
+    g = coo_matrix((np.ones(int(link.sum())), (t0[link], t1[link])), shape=(T, T))
+    _, tcomp = connected_components(g, directed=False)
+    solid_t = np.flatnonzero(tri_fill > 0)
+    labels, blob_t = np.unique(tcomp[solid_t], return_inverse=True)
+    n_blobs = len(labels)
+    vert_blob = np.full(n, -1, dtype=np.int64)
+    vert_blob[tri[solid_t].ravel()] = np.repeat(blob_t, 3)
+    blob_polygons = _blob_polygons(sl, xy, tri[solid_t], blob_t, n_blobs)
+    return SliceClasses(n, tri, key, tri_fill, edge_key, tri_cls, edge_cls, vert_cls,
+                        vert_blob, n_blobs, blob_polygons, missing)
+
+
+def _blob_polygons(sl: Slice, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202
+    """Polygon of each blob: the part of the slice's solid containing its largest triangle."""
+    if n_blobs == 0:
+        return []
+    polys = [p for p in sl.region_polygons().values()]
+    solid = shapely.union_all(polys)
+    parts = list(getattr(solid, "geoms", [solid]))
+    p = xy[tri]
+    d1, d2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    area = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    o = np.lexsort((-area, blob_t))
+    first = o[np.searchsorted(blob_t[o], np.arange(n_blobs))]
+    cen = p[first].mean(axis=1)
+    out = []
+    for c in cen:
+        hit = [q for q in parts if shapely.contains_xy(q, c[0], c[1])]
+        out.append(hit[0] if hit else shapely.Point(c).buffer(1e-12))
+    return out

@@ -1,0 +1,84 @@
+"""The slab Delaunay triangulation (spec Step 2): CGAL with exact predicates and
+symbolic perturbation, tets read back into numpy.
+
+Reading cells from the SWIG bindings one by one costs ~7 µs per cell, so the
+triangulation is dumped with ``write_to_file`` (text, ~1 µs per cell) to a temporary
+file (in ``/dev/shm`` when there is one) and parsed with numpy. The dump prints only a
+few significant digits, so vertices are mapped back to input indices through one pass
+over ``finite_vertices()`` (full precision, the dump's vertex order).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["delaunay_3"]
+
+
+def _tmpdir() -> str | None:
+    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+
+
+def delaunay_3(points: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Finite cells of the 3D Delaunay triangulation of ``points``.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Distinct points, not all coplanar.
+
+    Returns
+    -------
+    (m, 4) int64
+        Indices into ``points``, each tet positively oriented
+        (``det[p1 - p0, p2 - p0, p3 - p0] > 0`` by CGAL's exact orientation).
+    """
+    from CGAL.CGAL_Kernel import Point_3
+    from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    dt = Delaunay_triangulation_3()
+    dt.insert([Point_3(x, y, z) for x, y, z in pts.tolist()])
+    if dt.number_of_vertices() != len(pts):
+        raise ValueError("points must be distinct")
+    if dt.dimension() < 3:
+        raise ValueError("points are coplanar")
+    order = np.array([(p.x(), p.y(), p.z()) for p in (v.point() for v in dt.finite_vertices())])
+    fd, name = tempfile.mkstemp(suffix=".cgal", dir=_tmpdir())
+    os.close(fd)
+    try:
+        dt.write_to_file(name)
+        with open(name, "rb") as fh:
+            raw = fh.read()
+    finally:
+        os.unlink(name)
+    n = len(pts)
+    # header: dimension, n; then n lines of 3 coordinates; then m; then m cells
+    lines = raw.split(b"\n", n + 3)
+    m = int(lines[n + 2])
+    rest = lines[n + 3]
+    # cells: m lines of 4 vertex indices (0 = infinite vertex), then neighbours
+    cells = np.fromstring(rest, dtype=np.int64, sep=" ")[: 4 * m].reshape(m, 4)
+    del raw, lines, rest
+    finite = (cells > 0).all(axis=1)
+    cells = cells[finite] - 1
+    # permutation dump order -> input index
+    perm = _match(order, pts)
+    # CGAL cells are positively oriented (exact predicate): keep its order, never
+    # re-orient from rounded coordinates
+    return perm[cells]
+
+
+def _match(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.int64]:
+    """``perm`` with ``a[i] == b[perm[i]]`` (exact coordinates)."""
+    ia = np.lexsort(a.T[::-1])
+    ib = np.lexsort(b.T[::-1])
+    if not np.array_equal(a[ia], b[ib]):
+        raise RuntimeError("CGAL vertices do not match the input points")  # pragma: no cover
+    perm = np.empty(len(a), dtype=np.int64)
+    perm[ia] = ib
+    return perm

@@ -1,0 +1,498 @@
+"""Volumetric reconstruction from parallel planar contours (Boissonnat–Geiger / Nonato).
+
+The pipeline (``shared/reconstruction-spec.md``):
+
+1. **Slices** (:mod:`._slice`): a conforming Delaunay point set per slice containing
+   every contour edge (Triangle ``-pD``, input points never moved), quality interior
+   points, an exterior frame and void points from the neighbour slices.
+2. **Slabs** (:mod:`._slab`): the 3D Delaunay triangulation of each pair of adjacent
+   slices (CGAL, exact predicates, symbolic perturbation). The faces lying in a slice
+   plane are that slice's 2D Delaunay triangulation; the two slabs at a slice must
+   agree and contain every contour sub-edge (a missing sub-edge is split and the slabs
+   rebuilt).
+3. **Classification** (:mod:`._classify`): slice simplices are internal / contour /
+   external per material (flood fill across non-contour edges), tets get their two
+   carriers, solid blobs of adjacent slices are linked into components by overlap
+   (L2) and reverse tetrahedra (L1); tets joining components are removed.
+4. **Subdivision** (:mod:`._subdivide`): every kept tet is cut at mid-slab; its lower
+   and upper pieces are kept by the carrier table (§4.2), so each slice section is
+   exactly the input region; materials by priority fixed > free > lower id.
+5. **Verification**: :func:`slicefem.meshing.verify.verify` when available.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from slicefem._errors import InputError, MeshingError, SlicefemWarning, VerificationError
+from slicefem.contours import ContourStack
+from slicefem.mesh import TetMesh
+from slicefem.meshing._classify import CONTOUR, EXTERNAL, INTERNAL, SliceClasses, classify_slice
+from slicefem.meshing._slab import delaunay_3
+from slicefem.meshing._slice import SlicePoints, slice_point_sets
+from slicefem.meshing._subdivide import pieces
+
+__all__ = ["Reconstruction", "reconstruct", "simplified"]
+
+#: Overlap threshold of link L2 (fraction of the smaller blob's area).
+OVERLAP_FRACTION = 0.01
+#: Rounds of "split a missing contour sub-edge and rebuild".
+MAX_CONFORM_ROUNDS = 8
+
+
+@dataclass(frozen=True, slots=True)
+class Reconstruction:
+    """Result of :func:`reconstruct`.
+
+    Attributes
+    ----------
+    mesh : TetMesh
+        Positive tets; ``region`` = the stack's label ids; cell data ``slab`` and
+        ``layer`` (0 lower half of its slab, 1 upper half); point data ``slice``
+        (slice index, -1 for mid-slab vertices).
+    report : dict
+        Counts, stage times (s), per-label volumes, tolerance figures.
+    verification : object or None
+        What :func:`slicefem.meshing.verify.verify` returned, or None.
+    """
+
+    mesh: TetMesh
+    report: dict[str, Any] = field(default_factory=dict)
+    verification: Any = None
+
+
+# ---------------------------------------------------------------------------- tolerance
+def simplified(stack: ContourStack, tolerance: float) -> tuple[ContourStack, float]:
+    """Contours simplified (Douglas–Peucker, validity kept) within ``tolerance``.
+
+    Returns
+    -------
+    stack : ContourStack
+    achieved : float
+        Largest Hausdorff distance between an input contour and its simplification.
+    """
+    z, loops, labels = [], [], []
+    achieved = 0.0
+    for s in stack.slices:
+        out = []
+        for lp in s.loops:
+            ring = shapely.LinearRing(lp)
+            simp = shapely.simplify(shapely.Polygon(lp), tolerance, preserve_topology=True)
+            q = np.asarray(simp.exterior.coords)[:-1] if not simp.is_empty else lp
+            if len(q) < 3:
+                q = lp
+            achieved = max(achieved, float(shapely.hausdorff_distance(ring, shapely.LinearRing(q))))
+            out.append(q)
+        z.append(s.z)
+        loops.append(out)
+        labels.append(list(s.labels))
+    new = ContourStack.from_arrays(z, loops, labels, units=stack.units,
+                                   label_order=stack.labels, source=stack.source)
+    return new, achieved
+
+
+# ---------------------------------------------------------------------------- helpers
+def _slab_points(S: list[SlicePoints], z: NDArray[np.float64], k: int) -> NDArray[np.float64]:
+    a, b = S[k].xy, S[k + 1].xy
+    return np.r_[np.c_[a, np.full(len(a), z[k])], np.c_[b, np.full(len(b), z[k + 1])]]
+
+
+def _split_tets(tets: NDArray[np.int64], nA: int, parity: bool = False):  # noqa: ANN202
+    """Sort each tet's vertices (slice-k first, then by id); return (kind, sorted[, odd])."""
+    isB = tets >= nA
+    key = isB * (np.int64(1) << 40) + tets
+    o = np.argsort(key, axis=1)
+    v = np.take_along_axis(tets, o, axis=1)
+    kind = 4 - isB.sum(1)
+    if not parity:
+        return kind, v
+    inv = np.zeros(len(o), np.int64)
+    for a in range(4):
+        for b in range(a + 1, 4):
+            inv += o[:, a] > o[:, b]
+    return kind, v, (inv % 2).astype(bool)
+
+
+def _carrier_classes(kind, v, nA, CA: SliceClasses, CB: SliceClasses):  # noqa: ANN001, ANN202
+    """Class tables ``(R+1, m)`` of the lower (slice k) and upper (slice k+1) carriers."""
+    R1 = CA.tri_cls.shape[0]
+    m = len(kind)
+    c1 = np.zeros((R1, m), np.int8)
+    c2 = np.zeros((R1, m), np.int8)
+    i3, i2, i1 = (np.flatnonzero(kind == t) for t in (3, 2, 1))
+    if len(i3):
+        c1[:, i3] = CA.tri_cls[:, CA.lookup_tri(v[i3, :3])]
+        c2[:, i3] = CB.vert_cls[:, v[i3, 3] - nA]
+    if len(i2):
+        c1[:, i2] = CA.edge_cls[:, CA.lookup_edge(v[i2, :2])]
+        c2[:, i2] = CB.edge_cls[:, CB.lookup_edge(v[i2, 2:] - nA)]
+    if len(i1):
+        c1[:, i1] = CA.vert_cls[:, v[i1, 0]]
+        c2[:, i1] = CB.tri_cls[:, CB.lookup_tri(v[i1, 1:] - nA)]
+    return c1, c2
+
+
+def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses):  # noqa: ANN001, ANN202
+    """Component id of every vertex of the slab (-1 void): union-find of blobs by L1, L2."""
+    nb_a, nb_b = CA.n_blobs, CB.n_blobs
+    rows, cols = [], []
+    # L2: overlap
+    for i, pa in enumerate(CA.blob_polygons):
+        for j, pb in enumerate(CB.blob_polygons):
+            if not shapely.intersects(pa, pb):
+                continue
+            ov = shapely.area(shapely.intersection(pa, pb))
+            if ov >= OVERLAP_FRACTION * min(pa.area, pb.area):
+                rows.append(i)
+                cols.append(nb_a + j)
+    # L1: reverse tets, both in-plane edges internal (union classes)
+    rev = np.flatnonzero((kind == 2) & (c1[0] == INTERNAL) & (c2[0] == INTERNAL))
+    if len(rev):
+        ba = CA.vert_blob[v[rev, 0]]
+        bb = CB.vert_blob[v[rev, 2] - nA]
+        ok = (ba >= 0) & (bb >= 0)
+        rows.extend(ba[ok].tolist())
+        cols.extend((nb_a + bb[ok]).tolist())
+    n = nb_a + nb_b
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    blob = np.r_[CA.vert_blob, np.where(CB.vert_blob >= 0, CB.vert_blob + nb_a, -1)]
+    return np.where(blob >= 0, comp[np.maximum(blob, 0)], -1).astype(np.int64)
+
+
+def _keep_table(c1, c2):  # noqa: ANN001, ANN202
+    """Carrier table §4.2: (keep lower, keep upper)."""
+    lower = (c1 == INTERNAL) | ((c1 == CONTOUR) & (c2 != EXTERNAL))
+    upper = (c2 == INTERNAL) | ((c2 == CONTOUR) & (c1 != EXTERNAL))
+    return lower, upper
+
+
+def _material(c_own, c_other):  # noqa: ANN001, ANN202
+    """Region id of kept pieces: fixed claim > free claim > lowest touching material."""
+    R = c_own.shape[0] - 1
+    m = c_own.shape[1]
+    out = np.zeros(m, np.int32)
+    for r in range(R, 0, -1):  # reverse so that lower ids win
+        touch = c_own[r] != EXTERNAL
+        out[touch & (out == 0)] = r
+    for r in range(R, 0, -1):
+        free = (c_own[r] == CONTOUR) & (c_other[r] != EXTERNAL)
+        out[free] = r
+    for r in range(1, R + 1):
+        out[c_own[r] == INTERNAL] = r
+    return out
+
+
+# ---------------------------------------------------------------------------- main
+def reconstruct(
+    stack: ContourStack,
+    *,
+    tolerance: float | None = None,
+    size: float | None = None,
+    levels: str | int = "auto",
+    progress: bool = False,
+    verify: bool = True,
+) -> Reconstruction:
+    """Tetrahedral mesh of the solid bounded by a stack of contours, slice-exact.
+
+    Parameters
+    ----------
+    stack : ContourStack
+        At least two slices.
+    tolerance : float, optional
+        Simplify the contours first (max distance to the input); exactness then refers
+        to the simplified contours (the report says so and gives the achieved distance).
+    size : float, optional
+        Interior point spacing; default max(local slab height, median contour edge).
+    levels : "auto" or 2
+        Cut levels per slab: two layers (λ = 1/2). ``"auto"`` is the same for now.
+    progress : bool, default: False
+        Show a tqdm bar over slabs (stderr).
+    verify : bool, default: True
+        Run :func:`slicefem.meshing.verify.verify` (when that module is present) and
+        raise :class:`VerificationError` if a property fails.
+
+    Returns
+    -------
+    Reconstruction
+
+    Raises
+    ------
+    InputError
+        Fewer than two slices.
+    MeshingError
+        A slab triangulation that cannot be made to contain the contours.
+    VerificationError
+        The mesh failed verification (``verify=True``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from slicefem.contours import ContourStack
+    >>> t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    >>> c = np.c_[np.cos(t), np.sin(t)]
+    >>> r = reconstruct(ContourStack.from_arrays([0.0, 0.5, 1.0], [[c], [c], [c]]), verify=False)
+    >>> bool(np.all(r.mesh.volumes > 0))
+    True
+    """
+    if levels not in ("auto", 2):
+        raise ValueError(f"levels must be 'auto' or 2; got {levels!r}")
+    if stack.n_slices < 2:
+        raise InputError(f"a reconstruction needs at least 2 slices; the stack has {stack.n_slices}")
+    times: dict[str, float] = {}
+    report: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    input_stack = stack
+    if tolerance is not None and tolerance > 0:
+        stack, achieved = simplified(stack, float(tolerance))
+        report["tolerance"] = {"requested": float(tolerance), "achieved": achieved,
+                               "input_points": input_stack.n_points,
+                               "simplified_points": stack.n_points,
+                               "note": "exactness refers to the simplified contours"}
+    z = stack.z
+    R = stack.n_regions
+    S = slice_point_sets(stack, size=size)
+    times["slices"] = time.perf_counter() - t0
+
+    # --- slabs, with the conformity loop
+    t1 = time.perf_counter()
+    n_slabs = stack.n_slices - 1
+    slab_tets: list[NDArray[np.int64] | None] = [None] * n_slabs
+    dirty = set(range(n_slabs))
+    classes: list[SliceClasses | None] = [None] * stack.n_slices
+    rounds = 0
+    t_classify = 0.0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_slabs, desc="slabs", unit="slab", leave=False)
+    while True:
+        for k in sorted(dirty):
+            slab_tets[k] = delaunay_3(_slab_points(S, z, k))
+            if bar is not None and rounds == 0:
+                bar.update(1)
+        tc = time.perf_counter()
+        changed = set()
+        for k in range(stack.n_slices):
+            if classes[k] is not None and not ({k - 1, k} & dirty):
+                continue
+            nk = len(S[k].xy)
+            faces = []
+            if k < n_slabs:
+                kind, v = _split_tets(slab_tets[k], nk)
+                faces.append(v[kind == 3, :3])
+            if k > 0:
+                nA = len(S[k - 1].xy)
+                kind, v = _split_tets(slab_tets[k - 1], nA)
+                faces.append(v[kind == 1, 1:] - nA)
+            C = classify_slice(faces[-1] if k == n_slabs else faces[0], S[k].xy, S[k].edges,
+                               S[k].tri, S[k].tri_fill, stack.slices[k], R)
+            if len(faces) == 2:
+                other = np.sort(np.unique(_tri_key_sorted(faces[1], nk)))
+                if not np.array_equal(other, C.tri_key):
+                    raise MeshingError(
+                        f"slice {k} (z={z[k]:g}): the slabs below and above disagree on the "
+                        "slice triangulation")
+            classes[k] = C
+            if len(C.missing):
+                S[k] = _split_edges(S[k], C.missing)
+                changed.add(k)
+                classes[k] = None
+        t_classify += time.perf_counter() - tc
+        if not changed:
+            break
+        rounds += 1
+        if rounds > MAX_CONFORM_ROUNDS:
+            raise MeshingError("contour edges still missing from the slab triangulation after "
+                               f"{MAX_CONFORM_ROUNDS} rounds of splitting")
+        dirty = {j for k in changed for j in (k - 1, k) if 0 <= j < n_slabs}
+    if bar is not None:
+        bar.close()
+    times["delaunay"] = time.perf_counter() - t1 - t_classify
+
+    # --- global vertex ids: slice points first
+    offsets = np.r_[0, np.cumsum([len(s.xy) for s in S])]
+    pts = [np.c_[s.xy, np.full(len(s.xy), z[k])] for k, s in enumerate(S)]
+    point_slice = [np.full(len(s.xy), k, np.int64) for k, s in enumerate(S)]
+    n_points = int(offsets[-1])
+
+    # --- per slab: classification of tets, components, pieces
+    tets_out, region_out, slab_out, layer_out = [], [], [], []
+    per_slab = []
+    t_sub = 0.0
+    for k in range(n_slabs):
+        tc = time.perf_counter()
+        nA = len(S[k].xy)
+        CA, CB = classes[k], classes[k + 1]
+        kind, v, odd = _split_tets(slab_tets[k], nA, parity=True)
+        c1, c2 = _carrier_classes(kind, v, nA, CA, CB)
+        comp = _components(kind, v, nA, c1, c2, CA, CB)
+        cv = comp[v]
+        cmax = cv.max(1)
+        cmin = np.where(cv >= 0, cv, np.iinfo(np.int64).max).min(1)
+        inter = (cmax >= 0) & (cmin != cmax)
+        lower, upper = _keep_table(c1[0], c2[0])
+        lower &= ~inter
+        upper &= ~inter
+        # Slivers (near-coplanar parents, e.g. parallel contour edges of scaled contours):
+        # their sub-tets would have rounding-level volumes of either sign. A sliver whose
+        # two carriers are contour simplices is free on both sides and only touches the
+        # slices along contour simplices: drop it (the surface takes its inner faces).
+        flat = _flat(slab_pts := _slab_points(S, z, k), v)
+        peel = flat & (c1[0] == CONTOUR) & (c2[0] == CONTOUR)
+        lower &= ~peel
+        upper &= ~peel
+        n_flat_kept = int((flat & (lower | upper)).sum())
+        t_classify += time.perf_counter() - tc
+        ts = time.perf_counter()
+        used = np.flatnonzero(lower | upper)
+        # cut vertices: one per cross edge of a kept tet
+        cross = _cross_edges(kind[used], v[used])          # (u, 4, 2), -1 padded
+        valid = cross[..., 0] >= 0
+        ck = cross[..., 0] * (np.int64(1) << 32) + cross[..., 1]
+        uk, inv = np.unique(ck[valid], return_inverse=True)
+        cut = np.full(cross.shape[:2], -1, np.int64)
+        cut[valid] = n_points + inv
+        ea, eb = uk >> 32, uk & ((np.int64(1) << 32) - 1)
+        pa = np.c_[S[k].xy, np.full(nA, z[k])]
+        pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
+        mid = 0.5 * (pa[ea] + pb[eb - nA])
+        mid[:, 2] = 0.5 * (z[k] + z[k + 1])
+        # global ids of slab vertices
+        g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
+        vg = g[v[used]]
+        cut_all = np.full((len(kind), 4), -1, np.int64)
+        cut_all[used] = cut
+        vg_all = np.zeros((len(kind), 4), np.int64)
+        vg_all[used] = vg
+        sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
+        reg = np.where(layer == 0, _material(c1, c2)[parent], _material(c2, c1)[parent])
+        pts.append(mid)
+        point_slice.append(np.full(len(mid), -1, np.int64))
+        n_points += len(mid)
+        tets_out.append(sub)
+        region_out.append(reg)
+        slab_out.append(np.full(len(sub), k, np.int32))
+        layer_out.append(layer)
+        per_slab.append({"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
+                         "kept_whole": int((lower & upper).sum()),
+                         "cut": int((lower ^ upper).sum()), "inter_component": int(inter.sum()),
+                         "tets": int(len(sub)), "slivers_dropped": int(peel.sum()),
+                         "slivers_kept": n_flat_kept})
+        t_sub += time.perf_counter() - ts
+    times["classify"] = t_classify
+    ts = time.perf_counter()
+    points = np.concatenate(pts)
+    tets = np.concatenate(tets_out) if tets_out else np.empty((0, 4), np.int64)
+    region = np.concatenate(region_out).astype(np.int32)
+    slab = np.concatenate(slab_out)
+    layer = np.concatenate(layer_out).astype(np.int32)
+    if len(tets) == 0:
+        raise MeshingError("the reconstruction is empty: no slab joins two slices")
+    # drop unused points (frame, exterior Steiner points)
+    used_p = np.zeros(len(points), bool)
+    used_p[tets.ravel()] = True
+    remap = np.full(len(points), -1, np.int64)
+    remap[used_p] = np.arange(int(used_p.sum()))
+    mesh = TetMesh(points[used_p], remap[tets], region, stack.region_names,
+                   point_data={"slice": np.concatenate(point_slice)[used_p]},
+                   cell_data={"slab": slab, "layer": layer})
+    times["subdivide"] = t_sub + time.perf_counter() - ts
+    vols = mesh.volumes
+    report.update({
+        "points": mesh.n_points,
+        "tets": mesh.n_tets,
+        "contour_points": stack.n_points,
+        "slices": stack.n_slices,
+        "labels": {lab: i + 1 for i, lab in enumerate(stack.labels)},
+        "volumes": {stack.labels[r - 1]: float(vols[region == r].sum()) for r in range(1, R + 1)},
+        "conform_rounds": rounds,
+        "per_slab": per_slab,
+    })
+    verification = None
+    tv = time.perf_counter()
+    if verify:
+        verification = _run_verify(mesh, stack)
+    times["verify"] = time.perf_counter() - tv
+    times["total"] = time.perf_counter() - t0
+    report["times"] = times
+    return Reconstruction(mesh, report, verification)
+
+
+#: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3.
+FLAT = 1e-9
+
+
+def _flat(p, v):  # noqa: ANN001, ANN202
+    q = p[v]
+    a, b, c = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0], q[:, 3] - q[:, 0]
+    vol6 = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+    e = np.stack([a, b, c, q[:, 2] - q[:, 1], q[:, 3] - q[:, 1], q[:, 3] - q[:, 2]], 1)
+    lmax = np.sqrt((e * e).sum(-1).max(1))
+    return vol6 < FLAT * lmax**3
+
+
+def _tri_key_sorted(t, n):  # noqa: ANN001, ANN202
+    from slicefem.meshing._classify import tri_keys
+
+    return tri_keys(t, n)
+
+
+def _cross_edges(kind, v):  # noqa: ANN001, ANN202
+    """Cross edges (slice-k id, slice-k+1 id) per tet, in the order :func:`pieces` uses."""
+    m = len(kind)
+    out = np.full((m, 4, 2), -1, np.int64)
+    i = kind == 3
+    out[i, :3, 0] = v[i, :3]
+    out[i, :3, 1] = v[i, 3:4]
+    i = kind == 2
+    r, s, p, q = v[i].T
+    out[i] = np.stack([np.c_[r, p], np.c_[r, q], np.c_[s, p], np.c_[s, q]], axis=1)
+    i = kind == 1
+    out[i, :3, 0] = v[i, 0:1]
+    out[i, :3, 1] = v[i, 1:]
+    return out
+
+
+def _split_edges(sp: SlicePoints, missing: NDArray[np.int64]) -> SlicePoints:
+    """Split contour sub-edges at their midpoints (new points appended)."""
+    key = np.minimum(sp.edges[:, 0], sp.edges[:, 1]) * len(sp.xy) + np.maximum(
+        sp.edges[:, 0], sp.edges[:, 1])
+    mk = missing[:, 0] * len(sp.xy) + missing[:, 1]
+    hit = np.isin(key, mk)
+    e = sp.edges[hit]
+    new = np.arange(len(e)) + len(sp.xy)
+    xy = np.r_[sp.xy, 0.5 * (sp.xy[e[:, 0]] + sp.xy[e[:, 1]])]
+    edges = np.r_[sp.edges[~hit], np.c_[e[:, 0], new], np.c_[new, e[:, 1]]]
+    loop = np.r_[sp.edge_loop[~hit], sp.edge_loop[hit], sp.edge_loop[hit]]
+    return SlicePoints(xy, edges, loop, sp.tri, sp.tri_fill)
+
+
+def _run_verify(mesh: TetMesh, stack: ContourStack) -> Any:
+    try:
+        from slicefem.meshing import verify as vmod
+    except ImportError:
+        return None
+    result = vmod.verify(mesh, stack)
+    ok = getattr(result, "ok", None)
+    if ok is None and isinstance(result, dict):
+        ok = result.get("ok")
+    if ok is False:
+        summary = getattr(result, "summary", None)
+        msg = summary() if callable(summary) else str(result)
+        raise VerificationError(f"the reconstruction failed verification: {msg}", result)
+    return result
+
+
+def _warn(msg: str) -> None:
+    warnings.warn(msg, SlicefemWarning, stacklevel=3)

@@ -1,0 +1,224 @@
+"""Tests of :func:`slicefem.meshing.reconstruct.reconstruct` on the synthetic suite.
+
+Each case asserts directly (independently of ``verify``): positive volumes, every face in
+at most two tets, a closed 2-manifold boundary (every surface edge in exactly two faces,
+one umbrella per vertex), no tet straddling a slice plane, the section area of every
+label at every slice equal to the input area (relative 1e-12), the volume within the
+prismatoid band, the expected Euler characteristic and component count, determinism.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from slicefem.contours import ContourStack
+from slicefem.mesh import TET_FACES
+from slicefem.meshing.reconstruct import reconstruct
+
+
+def circle(r=1.0, n=32, cx=0.0, cy=0.0, phase=0.0):
+    t = phase + np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return np.c_[cx + r * np.cos(t), cy + r * np.sin(t)]
+
+
+def square(half=1.0, angle=0.0, n_side=8):
+    s = np.linspace(-half, half, n_side, endpoint=False)
+    pts = np.r_[np.c_[s, -half + 0 * s], np.c_[half + 0 * s, s], np.c_[-s, half + 0 * s],
+                np.c_[-half + 0 * s, -s]]
+    c, sn = np.cos(angle), np.sin(angle)
+    return pts @ np.array([[c, sn], [-sn, c]])
+
+
+# ----------------------------------------------------------------------------- checks
+def surface_of(mesh):
+    faces = mesh.tets[:, TET_FACES].reshape(-1, 3)
+    key = np.sort(faces, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    assert cnt.max() <= 2, "a face is shared by more than two tets"
+    return faces[cnt[inv] == 1]
+
+
+def manifold_report(mesh):
+    """(n_bad_edges, n_bad_vertices, euler characteristic, n_surface_components)."""
+    f = surface_of(mesh)
+    e = np.sort(np.r_[f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1)
+    ue, einv, ecnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    bad_edges = int((ecnt != 2).sum())
+    # directed edges must pair up (consistent orientation)
+    d = np.r_[f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]
+    dk = d[:, 0] * (d.max() + 1) + d[:, 1]
+    rk = d[:, 1] * (d.max() + 1) + d[:, 0]
+    orient_ok = np.isin(dk, rk).all() and len(np.unique(dk)) == len(dk)
+    # umbrellas: faces around each vertex connected through shared surface edges
+    nf = len(f)
+    verts = np.unique(f)
+    # for each (vertex, face) incidence, link faces sharing an edge containing the vertex
+    einv = einv.reshape(-1)
+    face_of_edge = np.tile(np.arange(nf), 3)
+    # pair faces across each edge
+    o = np.argsort(einv, kind="stable")
+    es, fs = einv[o], face_of_edge[o]
+    same = es[1:] == es[:-1]
+    fa, fb = fs[:-1][same], fs[1:][same]
+    edge_ids = es[:-1][same]
+    ev = ue[edge_ids]
+    # a node per (vertex, face) incidence; link (v, fa)-(v, fb) for both endpoints of the edge
+    inc_v = f.ravel()
+    inc_f = np.repeat(np.arange(nf), 3)
+    inc_key = inc_v * nf + inc_f
+    oo = np.argsort(inc_key)
+    sk = inc_key[oo]
+
+    def node(v, fc):
+        return oo[np.searchsorted(sk, v * nf + fc)]
+
+    r, c = [], []
+    for j in (0, 1):
+        r.append(node(ev[:, j], fa))
+        c.append(node(ev[:, j], fb))
+    r, c = np.concatenate(r), np.concatenate(c)
+    n_nodes = len(inc_v)
+    g = coo_matrix((np.ones(len(r)), (r, c)), shape=(n_nodes, n_nodes))
+    _, lab = connected_components(g, directed=False)
+    umbrellas = np.unique(np.c_[inc_v, lab], axis=0)
+    per_vertex = np.bincount(umbrellas[:, 0])
+    bad_vertices = int((per_vertex[verts] != 1).sum())
+    V, E, F = len(verts), len(ue), nf
+    g2 = coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(nf, nf))
+    n_comp, _ = connected_components(g2, directed=False)
+    return bad_edges, bad_vertices, V - E + F, n_comp, bool(orient_ok)
+
+
+def section_areas(mesh, stack):
+    """Area per (slice, region) of the in-plane faces of the mesh's tets."""
+    sl = mesh.point_data["slice"]
+    f = mesh.tets[:, TET_FACES].reshape(-1, 3)
+    reg = np.repeat(mesh.region, 4)
+    s = sl[f]
+    inplane = (s[:, 0] >= 0) & (s[:, 0] == s[:, 1]) & (s[:, 1] == s[:, 2])
+    f, reg, k = f[inplane], reg[inplane], s[inplane, 0]
+    key = np.c_[np.sort(f, axis=1), reg]
+    _, first = np.unique(key, axis=0, return_index=True)
+    f, reg, k = f[first], reg[first], k[first]
+    p = mesh.points[f]
+    d1, d2 = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
+    a = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    out = np.zeros((stack.n_slices, stack.n_regions))
+    np.add.at(out, (k, reg - 1), a)
+    return out
+
+
+def check(stack, *, euler=None, components=None, **kw):
+    r = reconstruct(stack, verify=False, **kw)
+    m = r.mesh
+    assert m.n_tets > 0
+    assert (m.volumes > 0).all()
+    # no tet straddles a slice plane
+    z = stack.z
+    tz = m.points[m.tets][..., 2]
+    lo, hi = tz.min(1), tz.max(1)
+    assert not ((lo[:, None] < z[None]) & (hi[:, None] > z[None])).any()
+    be, bv, chi, nc, orient = manifold_report(m)
+    assert be == 0, f"{be} non-manifold surface edges"
+    assert bv == 0, f"{bv} non-manifold surface vertices"
+    assert orient
+    got = section_areas(m, stack)
+    want = stack.areas()
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * want.max())
+    # prismatoid band
+    tot = want.sum(1)
+    band = float((np.diff(z) * 0.5 * (tot[1:] + tot[:-1])).sum())
+    assert 0.7 * band <= m.volume <= 1.3 * band
+    if euler is not None:
+        assert chi == euler
+    if components is not None:
+        assert nc == components
+    return r
+
+
+# ----------------------------------------------------------------------------- cases
+def test_cylinder():
+    c = circle(1.0, 24)
+    check(ContourStack.from_arrays([0, 0.4, 0.8, 1.2], [[c]] * 4), euler=2, components=1)
+
+
+def test_cone():
+    z = np.linspace(0, 1, 5)
+    st = ContourStack.from_arrays(z, [[circle(1.0 - 0.8 * t, 32)] for t in z])
+    check(st, euler=2, components=1)
+
+
+def test_offset_circles():
+    st = ContourStack.from_arrays([0, 0.5, 1.0], [[circle(1, 32)], [circle(1, 32, 0.6)],
+                                                   [circle(1, 32, 1.2)]])
+    check(st, euler=2, components=1)
+
+
+def test_square_vs_circle():
+    st = ContourStack.from_arrays([0, 0.5, 1.0], [[square(1, 0.3)], [circle(1, 40)],
+                                                   [square(0.9, -0.2)]])
+    check(st, euler=2, components=1)
+
+
+def test_y_split():
+    st = ContourStack.from_arrays(
+        [0, 0.5, 1.0, 1.5],
+        [[circle(1.2, 40)], [circle(1.2, 40)], [circle(0.6, 24, -0.8), circle(0.6, 24, 0.8)],
+         [circle(0.6, 24, -0.9), circle(0.6, 24, 0.9)]])
+    check(st, euler=2, components=1)
+
+
+def test_merge():
+    st = ContourStack.from_arrays(
+        [0, 0.5, 1.0],
+        [[circle(0.6, 24, -0.8), circle(0.6, 24, 0.8)], [circle(1.2, 40)], [circle(1.2, 40)]])
+    check(st, euler=2, components=1)
+
+
+def test_annulus():
+    ring = [circle(1.0, 32), circle(0.5, 20)[::-1]]
+    st = ContourStack.from_arrays([0, 0.5, 1.0, 1.5], [ring] * 4)
+    check(st, euler=0, components=1)
+
+
+def test_hole_appears_and_disappears():
+    ring = [circle(1.0, 32), circle(0.5, 20)]
+    full = [circle(1.0, 32)]
+    # the hole closes at mid-slab on both ends: an inner cavity (two spheres)
+    st = ContourStack.from_arrays([0, 0.5, 1.0, 1.5, 2.0], [full, ring, ring, full, full])
+    check(st, euler=4, components=2)
+
+
+def test_blind_hole():
+    ring = [circle(1.0, 32), circle(0.5, 20)]
+    full = [circle(1.0, 32)]
+    st = ContourStack.from_arrays([0, 0.5, 1.0, 1.5], [full, full, ring, ring])
+    check(st, euler=2, components=1)
+
+
+def test_two_towers():
+    a, b = circle(0.5, 20, -1.0), circle(0.5, 20, 1.0)
+    st = ContourStack.from_arrays([0, 0.5, 1.0], [[a, b]] * 3)
+    check(st, euler=4, components=2)
+
+
+def test_nested_labels():
+    outer, mid, inner = circle(1.0, 32), circle(0.7, 28), circle(0.3, 16)
+    st = ContourStack.from_arrays([0, 0.5, 1.0, 1.5], [[outer, mid, inner]] * 4,
+                                  [["enamel", "dentin", "pulp"]] * 4)
+    r = check(st, euler=2, components=1)
+    assert set(np.unique(r.mesh.region)) == {1, 2, 3}
+
+
+def test_determinism():
+    st = ContourStack.from_arrays([0, 0.5, 1.0], [[circle(1, 24)], [circle(0.8, 20, 0.2)],
+                                                   [circle(0.5, 16)]])
+    a = reconstruct(st, verify=False).mesh
+    b = reconstruct(st, verify=False).mesh
+    assert np.array_equal(a.points, b.points)
+    assert np.array_equal(a.tets, b.tets)
+    assert np.array_equal(a.region, b.region)
