@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from slicefem.rendering import _vtk
 from slicefem.rendering.camera import ParallelCamera, orbit_camera
 from slicefem.rendering.reference import ClipPlane, RenderedImage
-from slicefem.rendering.transfer import TransferFunction, TransferFunction2D
+from slicefem.rendering.transfer import TransferFunction, TransferFunction2D, corrected_opacity
 from slicefem.volume import ImageVolume
 
 __all__ = ["MAPPERS", "VolumeLayer", "choose_mapper", "vtk_render_volume"]
@@ -163,7 +163,11 @@ def build_vtk_volume(layer: VolumeLayer, mapper_name: str):
             nv, ng = 256, tf.rgba.shape[1]
             v = np.linspace(rng[0], rng[1], nv)
             s = np.linspace(tf.second_range[0], tf.second_range[1], ng)
-            table = tf.lookup(v[:, None], s[None, :]).astype(np.float32)
+            table = tf.lookup(v[:, None], s[None, :])
+            # measured: VTK applies no opacity correction to 2D tables (the opacity is
+            # per sample), so correct for the step here to keep tf.unit_distance honest.
+            table[..., 3] = corrected_opacity(table[..., 3], layer.step, tf.unit_distance)
+            table = table.astype(np.float32)
             t2d = _vtk.vtkImageData()
             t2d.SetDimensions(nv, ng, 1)
             arr = _vtk.numpy_support.numpy_to_vtk(

@@ -82,7 +82,7 @@ def _points(a: ArrayLike, ncol: int, name: str) -> NDArray[np.float64]:
     return p
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class TransferFunction:
     """A 1D transfer function with optional gradient opacity.
 
@@ -195,7 +195,7 @@ class TransferFunction:
             raise InputError(f"not a 1D transfer function: {err}") from err
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class TransferFunction2D:
     """A 2D transfer function: an RGBA table over (value, second quantity).
 
@@ -275,8 +275,8 @@ class TransferFunction2D:
 
     def lookup(self, values: ArrayLike, second: ArrayLike) -> NDArray[np.float64]:
         """Bilinear ``[r, g, b, a]`` of each (value, second) pair, (..., 4)."""
-        v = np.asarray(values, dtype=np.float64)
-        s = np.broadcast_to(np.asarray(second, dtype=np.float64), v.shape)
+        v, s = np.broadcast_arrays(np.asarray(values, dtype=np.float64),
+                                   np.asarray(second, dtype=np.float64))
         nv, ns = self.rgba.shape[:2]
         fv = np.clip((v - self.value_range[0]) / (self.value_range[1] - self.value_range[0]),
                      0, 1) * (nv - 1)
