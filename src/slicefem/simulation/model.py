@@ -129,6 +129,12 @@ class ElasticityResult:
     materials : dict of str to Material
     lam, mu : (n_tets,) float
     info : SolveInfo
+    fixed : (n_dofs,) bool
+        Supported DOFs.
+    prescribed : (n_dofs,) float
+        Their prescribed values.
+    load : (n_dofs,) float
+        The assembled load vector (consistent nodal forces).
     timings : dict of str to float
     units : dict of str to str
     """
@@ -151,6 +157,9 @@ class ElasticityResult:
     lam: NDArray[np.float64]
     mu: NDArray[np.float64]
     info: SolveInfo
+    fixed: NDArray[np.bool_] | None = None
+    prescribed: NDArray[np.float64] | None = None
+    load: NDArray[np.float64] | None = None
     timings: dict[str, float] = field(default_factory=dict)
     units: dict[str, str] = field(default_factory=lambda: dict(UNITS))
 
@@ -275,7 +284,7 @@ def solve_elasticity(mesh: TetMesh, materials: Any, supports: Sequence[Support],
         nodal_stress=nodal, nodal_von_mises=von_mises(nodal),
         strain_energy=float(0.5 * u @ (K @ u)), reactions=R.reshape(-1, 3),
         support_reactions=sup_r, applied_load=f.reshape(-1, 3).sum(axis=0), materials=used,
-        lam=np.asarray(lam), mu=np.asarray(mu), info=info,
+        lam=np.asarray(lam), mu=np.asarray(mu), info=info, fixed=fixed, prescribed=values, load=f,
         timings={"setup": t1 - t0, "assembly": t2 - t1, "solve": t3 - t2, "post": t4 - t3},
     )
     for a in (res.displacement, res.node_displacement, res.strain, res.stress, res.von_mises,
