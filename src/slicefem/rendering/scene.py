@@ -97,14 +97,14 @@ def _vtk_grid(layer: MeshLayer):
         grid.SetPoints(pts)
         conn = np.hstack([np.full((m.n_tets, 1), 4, np.int64), m.tets]).ravel()
         cells = _vtk.vtkCellArray()
-        cells.SetCells(m.n_tets, _vtk.numpy_support.numpy_to_vtkIdTypeArray(conn, deep=True))
+        cells.ImportLegacyFormat(_vtk.numpy_support.numpy_to_vtkIdTypeArray(conn, deep=True))
         grid.SetCells(_vtk.VTK_TETRA, cells)
     else:
         grid = _vtk.vtkPolyData()
         grid.SetPoints(pts)
         conn = np.hstack([np.full((len(m.faces), 1), 3, np.int64), m.faces]).ravel()
         cells = _vtk.vtkCellArray()
-        cells.SetCells(len(m.faces), _vtk.numpy_support.numpy_to_vtkIdTypeArray(conn, deep=True))
+        cells.ImportLegacyFormat(_vtk.numpy_support.numpy_to_vtkIdTypeArray(conn, deep=True))
         grid.SetPolys(cells)
     fv = layer.field_values()
     if fv is not None:
@@ -177,19 +177,21 @@ class Scene:
     meshes : sequence of MeshLayer
     camera : ParallelCamera, optional
         Default: an orbit view framing everything.
-    size : (int, int), default: (256, 256)
-        ``(height, width)``.
+    size : (int, int), optional
+        ``(height, width)``; default: the camera's, else (256, 256).
     mapper : {"auto", "fixed_point", "gpu"}
     background : (3,) float
     """
 
     def __init__(self, volumes=(), meshes=(), *, camera: ParallelCamera | None = None,
-                 size: tuple[int, int] = (256, 256), mapper: str = "auto",
+                 size: tuple[int, int] | None = None, mapper: str = "auto",
                  background=(0.0, 0.0, 0.0)) -> None:
         self.volumes = tuple(volumes)
         self.meshes = tuple(meshes)
         if not self.volumes and not self.meshes:
             raise ValueError("a scene needs at least one volume or mesh")
+        if size is None:
+            size = camera.size if camera is not None else (256, 256)
         self.size = (int(size[0]), int(size[1]))
         self.camera = camera.with_size(self.size) if camera else orbit_camera(
             self.bounds, size=self.size)
