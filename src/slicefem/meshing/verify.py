@@ -217,7 +217,7 @@ def _uniq(code: NDArray[np.int64]) -> tuple[NDArray, NDArray[np.int64], NDArray[
     ``order`` sorts ``code`` (stable); group ``g`` is ``order[starts[g]:starts[g] + counts[g]]``.
     (NumPy's hash-based ``unique`` is much slower on large integer arrays.)
     """
-    order = np.argsort(code, kind="stable")
+    order = np.argsort(code)
     s = code[order]
     flag = np.ones(len(s), bool)
     flag[1:] = s[1:] != s[:-1]
@@ -275,6 +275,17 @@ def _multi_label(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
     return (mx >= 0) & (mn != mx)
 
 
+def _sort_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Each row of a ``(k, 3)`` or ``(k, 4)`` integer array sorted (a min/max network; much
+    faster than ``np.sort(axis=1)`` on short rows)."""
+    cols = [a[:, j] for j in range(a.shape[1])]
+    net = [(0, 1), (1, 2), (0, 1)] if len(cols) == 3 else [(0, 1), (2, 3), (0, 2), (1, 3), (1, 2)]
+    for i, j in net:
+        lo, hi = np.minimum(cols[i], cols[j]), np.maximum(cols[i], cols[j])
+        cols[i], cols[j] = lo, hi
+    return np.stack(cols, axis=1)
+
+
 def _perm_parity(f: NDArray[np.int64]) -> NDArray[np.int64]:
     a, b, c = f[:, 0], f[:, 1], f[:, 2]
     return ((a > b).astype(np.int64) + (a > c) + (b > c)) % 2
@@ -293,6 +304,14 @@ def _exact_orient(p: NDArray[np.float64]) -> int:
     return (d > 0) - (d < 0)
 
 
+def _cross(ax, ay, az, bx, by, bz):  # noqa: ANN001, ANN202
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+# Local edges meeting at each local vertex (Girard: solid angle = Σ dihedral − π).
+_VERTEX_EDGES = np.array([[0, 1, 2], [0, 3, 4], [1, 3, 5], [2, 4, 5]], dtype=np.int64)
+
+
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64], max_exact: int = 20000):  # noqa: ANN201
     """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
     (radians, at the 6 local edges) and solid angles (steradians, at the 4 corners).
@@ -304,33 +323,35 @@ def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64], max_exact: 
     dihedral : (m, 6) float
     solid : (m, 4) float
     """
-    p = pts[tets]
-    p0, p1, p2, p3 = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
-    e1, e2, e3 = p1 - p0, p2 - p0, p3 - p0
-    n1, n2, n3 = np.cross(e3, e2), np.cross(e1, e3), np.cross(e2, e1)
-    det = -np.einsum("ij,ij->i", e1, n1)          # = e1 · (e2 × e3)
-    ab, ac = np.abs(e2), np.abs(e3)
-    perm = np.einsum("ij,ij->i", np.abs(e1), ab[:, [1, 2, 0]] * ac[:, [2, 0, 1]]
-                     + ab[:, [2, 0, 1]] * ac[:, [1, 2, 0]])
+    x, y, z = (pts[:, j][tets] for j in range(3))          # (m, 4) each
+    e = [(x[:, i] - x[:, 0], y[:, i] - y[:, 0], z[:, i] - z[:, 0]) for i in (1, 2, 3)]
+    (e1x, e1y, e1z), (e2x, e2y, e2z), (e3x, e3y, e3z) = e
+    n1 = _cross(e3x, e3y, e3z, e2x, e2y, e2z)
+    n2 = _cross(e1x, e1y, e1z, e3x, e3y, e3z)
+    n3 = _cross(e2x, e2y, e2z, e1x, e1y, e1z)
+    det = -(e1x * n1[0] + e1y * n1[1] + e1z * n1[2])      # = e1 · (e2 × e3)
+    perm = (np.abs(e1x) * (np.abs(e2y) * np.abs(e3z) + np.abs(e2z) * np.abs(e3y))
+            + np.abs(e1y) * (np.abs(e2z) * np.abs(e3x) + np.abs(e2x) * np.abs(e3z))
+            + np.abs(e1z) * (np.abs(e2x) * np.abs(e3y) + np.abs(e2y) * np.abs(e3x)))
     # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
     bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
     sign = np.sign(det).astype(np.int64)
-    for i in np.flatnonzero(np.abs(det) <= bound)[:max_exact]:
-        sign[i] = _exact_orient(p[i])
-    n = np.stack([-(n1 + n2 + n3), n1, n2, n3], axis=1)     # outward, face f opposite f
-    ln = np.linalg.norm(n, axis=2)
-    n = n / np.where(ln > 0, ln, 1.0)[:, :, None]
-    cos = -np.einsum("ijk,ijk->ij", n[:, _EDGE_FACES[:, 0]], n[:, _EDGE_FACES[:, 1]])
+    unsure = np.flatnonzero(np.abs(det) <= bound)
+    if len(unsure):
+        p = pts[tets[unsure[:max_exact]]]
+        for i, q in zip(unsure[:max_exact], p):
+            sign[i] = _exact_orient(q)
+    n0 = (-(n1[0] + n2[0] + n3[0]), -(n1[1] + n2[1] + n3[1]), -(n1[2] + n2[2] + n3[2]))
+    nx = np.stack([n0[0], n1[0], n2[0], n3[0]], axis=1)
+    ny = np.stack([n0[1], n1[1], n2[1], n3[1]], axis=1)
+    nz = np.stack([n0[2], n1[2], n2[2], n3[2]], axis=1)
+    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+    ln[ln == 0] = 1.0
+    nx, ny, nz = nx / ln, ny / ln, nz / ln
+    fa, fb = _EDGE_FACES[:, 0], _EDGE_FACES[:, 1]
+    cos = -(nx[:, fa] * nx[:, fb] + ny[:, fa] * ny[:, fb] + nz[:, fa] * nz[:, fb])
     dih = np.arccos(np.clip(cos, -1.0, 1.0))
-    num = np.abs(det)
-    solid = np.empty((len(p), 4))
-    for i in range(4):
-        j, k, l = (x for x in range(4) if x != i)
-        a, b, c = p[:, j] - p[:, i], p[:, k] - p[:, i], p[:, l] - p[:, i]
-        la, lb, lc = (np.sqrt(np.einsum("ij,ij->i", v, v)) for v in (a, b, c))
-        den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb
-               + np.einsum("ij,ij->i", b, c) * la)
-        solid[:, i] = 2.0 * np.arctan2(num, den)
+    solid = dih[:, _VERTEX_EDGES].sum(axis=2) - np.pi
     return sign, det / 6.0, dih, solid
 
 
@@ -345,7 +366,8 @@ def mesh_fingerprint(mesh: TetMesh) -> str:
     order = np.lexsort(pts.T[::-1])
     rank = np.empty(len(pts), np.int64)
     rank[order] = np.arange(len(pts))
-    t = np.sort(rank[mesh.tets], axis=1).astype(np.uint64)
+    t = _sort_rows(rank[mesh.tets]).astype(np.uint64) if mesh.n_tets else np.zeros((0, 4),
+                                                                                   np.uint64)
     # One 64-bit mixing hash per tet (with its region); the sorted hashes are order-free.
     hsh = np.asarray(mesh.region, np.uint64) * np.uint64(0x9E3779B97F4A7C15)
     with np.errstate(over="ignore"):
@@ -496,7 +518,7 @@ def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
     fs = ps[f]
     inpl = (fs[:, 0] >= 0) & (fs[:, 0] == fs[:, 1]) & (fs[:, 0] == fs[:, 2])
     slots = np.flatnonzero(inpl)
-    fk = np.sort(f[slots], axis=1)
+    fk = _sort_rows(f[slots])
     reg_s = region[slots // 4].astype(np.int64)
     if len(slots):
         finv0, _ = _row_codes(fk, len(pts))
@@ -521,7 +543,15 @@ def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
     tri = np.concatenate([tri_in, tri_x]) if len(tri_x) else tri_in
     reg = np.r_[reg_s, region[tet_x].astype(np.int64)]
     sl = np.r_[sl_in, sl_x].astype(np.int64)
-    return tri, reg, sl, len(tri_in), dup, (lo, hi)
+    return tri, reg, sl, f[slots], dup, (lo, hi)
+
+
+def _odd_edges(faces: NDArray[np.int64], pts: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Segments ``(k, 2, 2)`` of the edges used an odd number of times by ``faces``."""
+    n = len(pts)
+    vals, _, cnt, _, _ = _uniq(_edge_codes(faces, n).ravel())
+    odd = vals[cnt % 2 == 1]
+    return np.stack([pts[odd // n, :2], pts[odd % n, :2]], axis=1)
 
 
 def _default_atol(stack: ContourStack, mesh: TetMesh | None = None) -> float:
@@ -652,6 +682,7 @@ def verify(
     pts = np.array(mesh.points, float) - centre
     region = _stack_regions(mesh, stack)
     props: dict[str, PropertyResult] = {}
+    times: dict[str, float] = {}
 
     # ---- P1: valid tets
     if m:
@@ -661,8 +692,35 @@ def verify(
                                      np.zeros((0, 4)))
     dih = np.degrees(dih_rad)
     bad = np.flatnonzero(sign <= 0)
-    tinv, tcnt = _row_codes(np.sort(tets, axis=1), n) if m else (np.zeros(0, np.int64),) * 2
-    dup_t = np.flatnonzero(tcnt[tinv] > 1) if m else np.zeros(0, np.int64)
+    times["P1 geometry"] = time.perf_counter() - t0
+    # ---- faces (duplicate tets: two tets on the same side of a shared face, same vertices)
+    t1 = time.perf_counter()
+    fall = tets[:, TET_FACES].reshape(-1, 3)
+    fsort = _sort_rows(fall)
+    if float(max(n, 1)) ** 3 < 2.0**62:
+        fcode = (fsort[:, 0] * n + fsort[:, 1]) * n + fsort[:, 2]
+    else:
+        fcode, _ = _row_codes(fsort, n)
+    _, finv, fcnt, order, starts = _uniq(fcode) if m else (None, np.zeros(0, np.int64),
+                                                            np.zeros(0, np.int64),
+                                                            np.zeros(0, np.int64),
+                                                            np.zeros(0, np.int64))
+    nf = len(fcnt)
+    slot_cnt = fcnt[finv]
+    two = np.flatnonzero(fcnt == 2)
+    sa, sb = order[starts[two]], order[starts[two] + 1]           # slots of internal faces
+    same_side = _perm_parity(fall[sa]) == _perm_parity(fall[sb])
+    over = np.flatnonzero(fcnt > 2)
+    # candidate duplicate pairs: consecutive slots of one face group on the same side
+    multi_g = np.flatnonzero(fcnt >= 2)
+    ga = np.repeat(starts[multi_g], fcnt[multi_g] - 1) + (
+        np.arange(int((fcnt[multi_g] - 1).sum())) - np.repeat(
+            np.cumsum(fcnt[multi_g] - 1) - (fcnt[multi_g] - 1), fcnt[multi_g] - 1))
+    pa_, pb_ = order[ga], order[ga + 1]
+    ss = _perm_parity(fall[pa_]) == _perm_parity(fall[pb_])
+    pa_, pb_ = pa_[ss] // 4, pb_[ss] // 4
+    same_t = (_sort_rows(tets[pa_]) == _sort_rows(tets[pb_])).all(axis=1)
+    dup_t = np.unique(np.r_[pa_[same_t], pb_[same_t]])
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
            "min_volume": float(vol.min()) if m else None,
            "min_dihedral_deg": float(dih.min()) if m else None,
@@ -679,17 +737,6 @@ def verify(
     props["P1"] = PropertyResult("P1 valid tets", ok, fig, msg,
                                  _where(pts[tets[np.r_[bad, dup_t]]].mean(axis=1) + centre))
 
-    # ---- faces
-    fall = tets[:, TET_FACES].reshape(-1, 3)
-    finv, fcnt = _row_codes(np.sort(fall, axis=1), n)
-    nf = len(fcnt)
-    slot_cnt = fcnt[finv] if m else np.zeros(0, np.int64)
-    order = np.argsort(finv, kind="stable")
-    starts = np.r_[0, np.cumsum(fcnt)[:-1]] if nf else np.zeros(0, np.int64)
-    two = np.flatnonzero(fcnt == 2)
-    sa, sb = order[starts[two]], order[starts[two] + 1]           # slots of internal faces
-    same_side = _perm_parity(fall[sa]) == _perm_parity(fall[sb])
-    over = np.flatnonzero(fcnt > 2)
     bslots = np.flatnonzero(slot_cnt == 1)
     bfaces = fall[bslots]
     bowner = bslots // 4
@@ -710,20 +757,23 @@ def verify(
            f"{len(over)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
            f"side, {n_dup_pts} repeated point coordinates")
     props["P2"] = PropertyResult("P2 conformity", ok, fig, msg, where[:_MAX_WHERE])
+    times["P2 faces"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
 
     # ---- P3, P4, P12: sections
     p3, p4, p12 = _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol,
                                   allow_terraces)
     props["P3"], props["P4"] = p3, p4
+    times["P3 P4 P12 sections"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
 
     # ---- edges and manifoldness
-    eall = np.sort(tets[:, TET_EDGES].reshape(-1, 2), axis=1)
-    einv, ecnt = _row_codes(eall, n)
-    ne = len(ecnt)
-    p5, p6, surf = _check_manifold(pts, tets, region, fall, sa, sb, bslots, einv, dih_rad, solid,
+    p5, p6, surf = _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih_rad, solid,
                                    centre,
                                    multi=int((np.bincount(region) > 0).sum()) > 1)
     props["P5"], props["P6"] = p5, p6
+    times["P5 P6 manifold"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
 
     # ---- P7: closed and outward
     vol_tets = float(vol.sum())
@@ -749,9 +799,12 @@ def verify(
                                  _where(pts[w].mean(axis=1) + centre))
 
     # ---- P8 topology and P9 separation
-    props["P8"], props["P9"] = _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre,
+    props["P8"], props["P9"] = _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf,
+                                               centre,
                                                expected_components, expected_genus)
 
+    times["P7 P8 P9 surface, topology"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     # ---- P10 volume sanity
     props["P10"] = _check_volume(vol, region, stack, volume_band)
 
@@ -768,10 +821,13 @@ def verify(
                                   _where(pts[tets[strad]].mean(axis=1) + centre))
     props["P12"] = p12
 
-    counts = {"n_points": n, "n_tets": m, "n_faces": nf, "n_edges": ne,
+    fp = mesh_fingerprint(mesh)
+    times["P10 P11 fingerprint"] = time.perf_counter() - t1
+    counts = {"n_points": n, "n_tets": m, "n_faces": nf,
               "n_surface_faces": len(bslots), "n_slices": stack.n_slices,
-              "n_regions": int((np.bincount(region) > 0).sum()) if m else 0, "atol": atol}
-    return VerificationReport(props, mesh_fingerprint(mesh), counts, time.perf_counter() - t0)
+              "n_regions": int((np.bincount(region) > 0).sum()) if m else 0, "atol": atol,
+              "times": times}
+    return VerificationReport(props, fp, counts, time.perf_counter() - t0)
 
 
 def _stack_regions(mesh: TetMesh, stack: ContourStack) -> NDArray[np.int64]:
@@ -793,7 +849,8 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol
     n_lab = stack.n_regions
     union_mode = int((np.bincount(region) > 0).sum()) == 1 and n_lab > 1
     reg_used = np.ones_like(region) if union_mode else region
-    tri, reg, sl, _n_in, dup, _ = _section_triangles(pts, tets, reg_used, zs, atol)
+    tri, reg, sl, fv_in, dup, _ = _section_triangles(pts, tets, reg_used, zs, atol)
+    n_in = len(fv_in)
     nr = int(max(reg.max(initial=0), n_lab)) + 1
     key = sl * nr + reg
     order = np.argsort(key, kind="stable")
@@ -815,16 +872,34 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol
         rp = {r: shapely.transform(g, lambda c: c - off) for r, g in rp.items()}
         labels_here = sorted(set(rp) | {r for (kk, r) in groups if kk == k})
         sec_k = {}
+        all_fast = True
         for r in labels_here:
             idx = groups.get((k, r), np.zeros(0, np.int64))
-            S = _union(tri[idx])
-            sec_k[r] = S
             R = rp.get(r, shapely.Polygon())
-            a_in, a_me = float(R.area), float(S.area)
-            ref = a_in if a_in > 0 else max(a_me, 1e-300)
-            rel = abs(a_me - a_in) / ref
-            sym = float(shapely.symmetric_difference(S, R).area) / ref if (a_in or a_me) else 0.0
-            h, hp = _hausdorff(_segments(S), _segments(R))
+            a_in = float(R.area)
+            seg_r = _segments(R)
+            S, sym = None, None
+            if len(idx) and idx.max() < n_in:
+                # Fast path, faces in the plane only: the multiplicity of the triangles is at
+                # least the parity of their odd-count edges; if those edges lie on the input
+                # contours (Hausdorff <= atol) and the areas agree, the faces tile R exactly,
+                # and the symmetric difference lies within h of the contours.
+                a_me = float(np.abs(_tri_areas(tri[idx])).sum())
+                h, hp = _hausdorff(_odd_edges(fv_in[idx], pts), seg_r)
+                rel = abs(a_me - a_in) / (a_in if a_in > 0 else max(a_me, 1e-300))
+                if rel <= rtol and h <= atol and a_in > 0:
+                    perim = float(np.linalg.norm(seg_r[:, 1] - seg_r[:, 0], axis=1).sum())
+                    sym = min(2.0 * h * perim / a_in, rel + 2.0 * h * perim / a_in)
+            if sym is None:
+                all_fast = False
+                S = _union(tri[idx])
+                a_me = float(S.area)
+                ref = a_in if a_in > 0 else max(a_me, 1e-300)
+                rel = abs(a_me - a_in) / ref
+                sym = (float(shapely.symmetric_difference(S, R).area) / ref
+                       if (a_in or a_me) else 0.0)
+                h, hp = _hausdorff(_segments(S), seg_r)
+            sec_k[r] = S if S is not None else idx
             per_slice.append({"slice": k, "z": float(s.z), "region": r, "area_input": a_in,
                               "area_mesh": a_me, "area_rel_error": rel, "symdiff_rel": sym,
                               "hausdorff": h})
@@ -837,7 +912,11 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol
             if h > atol and len(where4) < _MAX_WHERE and math.isfinite(h):
                 where4.append([hp[0] + off[0], hp[1] + off[1], float(s.z)])
         sections.append(sec_k)
-        # P12: pairwise overlap of regions' sections
+        # P12: pairwise overlap of regions' sections (impossible when every region of the
+        # slice tiles its input region exactly, see the fast path)
+        if all_fast:
+            continue
+        sec_k = {r: (_union(tri[v]) if isinstance(v, np.ndarray) else v) for r, v in sec_k.items()}
         rs = sorted(sec_k)
         for i, r1 in enumerate(rs):
             for r2 in rs[i + 1:]:
@@ -941,93 +1020,96 @@ def _terraces(pts, bfaces, bowner, stack, atol, off):  # noqa: ANN001, ANN202
     return float(area[terr].sum()), w, int(terr.sum())
 
 
-def _check_manifold(pts, tets, region, fall, sa, sb, bslots, einv, dih, solid, centre, *,
-                    multi):  # noqa: ANN001, ANN202
+def _edge_codes(faces: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """Codes ``min * n + max`` of the edges (c, c+1) of each face row, ``(k, 3)``."""
+    a, b = faces, faces[:, [1, 2, 0]]
+    return np.minimum(a, b) * n + np.maximum(a, b)
+
+
+def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid, centre, *,  # noqa: ANN001, ANN202
+                    multi):  # noqa: ANN001
     """P5 and P6 on the whole mesh and, with several regions, per region.
 
     Edges: the surface faces at an edge are 2 per fan of tets around it, and the dihedral
     angles of its tets sum to 2π for a ring; so an edge is manifold iff it has 0 surface
     faces and angle sum 2π (one ring), or 2 surface faces and angle sum < 2π (one fan).
-    Vertices: likewise with solid angles (4π for an interior vertex) and the number of
-    umbrellas of surface faces (connected components of the faces around it).
+    Only edges between two surface vertices can be on the surface; other edges are covered
+    by the vertex test. Vertices: the solid angles of the tets at an interior vertex sum to
+    4π (one closed star); a surface vertex has exactly one umbrella (connected fan of
+    surface faces) and solid angle sum < 4π.
     """
-    m = len(tets)
+    n, m = len(pts), len(tets)
     ta, tb = sa // 4, sb // 4
-    fa, fb = sa % 4, sb % 4
-    ge = einv.reshape(m, 6) if m else np.zeros((0, 6), np.int64)
     bfaces = fall[bslots]
     bowner = bslots // 4
-    gsurf = _face_edge_ids(bfaces, tets, ge, bowner, bslots % 4)
-    n = len(pts)
+    iface = (region[ta] != region[tb]) if multi else np.zeros(len(ta), bool)
+    cand = np.zeros(n, bool)
+    cand[bfaces.ravel()] = True
+    cand[fall[sa[iface]].ravel()] = True
+    ea, eb = tets[:, TET_EDGES[:, 0]], tets[:, TET_EDGES[:, 1]]
+    slots = np.flatnonzero((cand[ea] & cand[eb]).ravel())
+    ea, eb = ea.ravel()[slots], eb.ravel()[slots]
+    evals, einv, _, _, _ = _uniq(np.minimum(ea, eb) * n + np.maximum(ea, eb))
+    wdih = dih.ravel()[slots]
+    sk_all = np.searchsorted(evals, _edge_codes(bfaces, n).ravel())
     two_pi, four_pi = 2.0 * np.pi, 4.0 * np.pi
     tol = 1e-6
 
     results = {}
     for scope in (["all", "region"] if multi else ["all"]):
         if scope == "all":
-            sfaces, sedges, sowner = bfaces, gsurf, bowner
             rmul = 1
-            ekey, vkey = einv, tets.ravel()
-            sek = sedges.ravel()
-            svk = sfaces.ravel()
+            sfaces, sowner = bfaces, bowner
+            ekey, sk = einv, sk_all
+            vkey, svk = tets.ravel(), bfaces.ravel()
         else:
-            iface = region[ta] != region[tb]
+            rmul = int(region.max()) + 1
             # region surface: true surface faces plus both sides of every interface face
             sfaces = np.concatenate([bfaces, fall[sa[iface]], fall[sb[iface]]])
-            sedges = np.concatenate([
-                gsurf, _face_edge_ids(fall[sa[iface]], tets, ge, ta[iface], fa[iface]),
-                _face_edge_ids(fall[sb[iface]], tets, ge, tb[iface], fb[iface])])
             sowner = np.concatenate([bowner, ta[iface], tb[iface]])
-            rmul = int(region.max()) + 1
-            ekey = einv * rmul + np.repeat(region, 6)
+            rs = np.repeat(region[sowner], 3)
+            ekey = einv * rmul + region[slots // 6]
+            sk = np.searchsorted(evals, _edge_codes(sfaces, n).ravel()) * rmul + rs
             vkey = tets.ravel() * rmul + np.repeat(region, 4)
-            sek = sedges.ravel() * rmul + np.repeat(region[sowner], 3)
-            svk = sfaces.ravel() * rmul + np.repeat(region[sowner], 3)
-        ne_k = int(einv.max(initial=-1) + 1) * rmul
-        nv_k = n * rmul
-        esum = np.bincount(ekey, weights=dih.ravel(), minlength=ne_k)
-        epresent = np.bincount(ekey, minlength=ne_k) > 0
-        bcount = np.bincount(sek, minlength=ne_k)
+            svk = sfaces.ravel() * rmul + rs
+        nek, nvk = len(evals) * rmul, n * rmul
+        esum = np.bincount(ekey, weights=wdih, minlength=nek)
+        epresent = np.bincount(ekey, minlength=nek) > 0
+        bcount = np.bincount(sk, minlength=nek)
         bad_e = epresent & ~(((bcount == 0) & (np.abs(esum - two_pi) <= tol))
                              | ((bcount == 2) & (esum < two_pi - tol)))
-        vsum = np.bincount(vkey, weights=solid.ravel(), minlength=nv_k)
-        vpresent = np.bincount(vkey, minlength=nv_k) > 0
+        vsum = np.bincount(vkey, weights=solid.ravel(), minlength=nvk)
+        vpresent = np.bincount(vkey, minlength=nvk) > 0
         # umbrellas: nodes (surface face, corner) 3 f + c; linked through shared surface edges
         nF = len(sfaces)
         if nF:
-            o = np.argsort(sek, kind="stable")
+            o = np.argsort(sk)
             # link the two faces of each manifold surface edge (none across a singular edge)
-            same = (sek[o][1:] == sek[o][:-1]) & (bcount[sek[o][1:]] == 2)
+            same = (sk[o][1:] == sk[o][:-1]) & (bcount[sk[o][1:]] == 2)
             e1, e2 = o[:-1][same], o[1:][same]             # consecutive face-edge slots
             f1, c1 = e1 // 3, e1 % 3
             f2, c2 = e2 // 3, e2 % 3
-            d1 = (c1 + 1) % 3
-            d2 = (c2 + 1) % 3
+            d1, d2 = (c1 + 1) % 3, (c2 + 1) % 3
             u1 = sfaces[f1, c1]
             # face-edge slot c joins corners c and c+1; match the same vertex in the other face
             cu2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + c2, 3 * f2 + d2)
             cw2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + d2, 3 * f2 + c2)
             lab_u = _n_components(3 * nF, np.r_[3 * f1 + c1, 3 * f1 + d1], np.r_[cu2, cw2])
-            n_umb = _groups_per_key(svk, lab_u, nv_k)
+            n_umb = _groups_per_key(svk, lab_u, nvk)
         else:
-            n_umb = np.zeros(nv_k, np.int64)
+            n_umb = np.zeros(nvk, np.int64)
         bad_v = vpresent & ~(((n_umb == 0) & (np.abs(vsum - four_pi) <= tol))
                              | ((n_umb == 1) & (vsum < four_pi - tol)))
         be = np.flatnonzero(bad_e)
         bv = np.flatnonzero(bad_v)
-        # coordinates: an edge via its first tet slot
-        if len(be):
-            first = np.full(ne_k, -1, np.int64)
-            first[ekey[::-1]] = np.arange(len(ekey))[::-1]
-            sl = first[be[:_MAX_WHERE]]
-            ew = pts[tets[(sl // 6)[:, None], TET_EDGES[sl % 6]]].mean(axis=1)
-        else:
-            ew = np.zeros((0, 3))
+        code = evals[be[:_MAX_WHERE] // rmul]
+        ew = 0.5 * (pts[code // n] + pts[code % n])
         results[scope] = {
             "n_edges": len(be), "n_edges_bad_face_count": int(
                 (epresent & (bcount != 0) & (bcount != 2)).sum()),
             "n_vertices": len(bv), "n_vertices_multi_umbrella": int((n_umb > 1).sum()),
             "edge_where": ew, "vert_where": pts[bv[:_MAX_WHERE] // rmul]}
+    surf = {"bfaces": bfaces, "sedge": sk_all.reshape(-1, 3)}
     a = results["all"]
     r = results.get("region")
     fig5 = {"n_non_manifold_edges": a["n_edges"],
@@ -1040,7 +1122,6 @@ def _check_manifold(pts, tets, region, fall, sa, sb, bslots, einv, dih, solid, c
         fig6["per_region_non_manifold_vertices"] = r["n_vertices"]
         w5 += list(r["edge_where"])
         w6 += list(r["vert_where"])
-    surf = {"bfaces": bfaces, "gsurf": gsurf}
     n5 = fig5["n_non_manifold_edges"] + fig5.get("per_region_non_manifold_edges", 0)
     n6 = fig6["n_non_manifold_vertices"] + fig6.get("per_region_non_manifold_vertices", 0)
     reg_note5 = (f" ({fig5['per_region_non_manifold_edges']} on region surfaces)"
@@ -1058,25 +1139,13 @@ def _check_manifold(pts, tets, region, fall, sa, sb, bslots, einv, dih, solid, c
     return p5, p6, surf
 
 
-def _face_edge_ids(faces, tets, ge, owner, lface):  # noqa: ANN001, ANN202
-    """Global edge ids of face edges (0-1, 1-2, 2-0 of each oriented face row)."""
-    if len(faces) == 0:
-        return np.zeros((0, 3), np.int64)
-    fe = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2), axis=2)
-    loc = _FACE_EDGES[lface]
-    gloc = ge[owner[:, None], loc]
-    le = np.sort(tets[owner[:, None, None], TET_EDGES[loc]], axis=2)
-    match = (le[:, None, :, :] == fe[:, :, None, :]).all(axis=3)
-    return (gloc[:, None, :] * match).sum(axis=2)
-
-
-def _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre, exp_comp, exp_genus):  # noqa: ANN001, ANN202
+def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre, exp_comp, exp_genus):  # noqa: ANN001, ANN202
     m = len(tets)
     ta, tb = sa // 4, sb // 4
     comp = _n_components(m, ta, tb)
     n_comp = int(comp.max(initial=-1)) + 1
     # surface shells: faces connected through shared surface edges
-    gs = surf["gsurf"]
+    gs = surf["sedge"]
     F = len(bfaces)
     genus_per_comp = np.zeros(n_comp, np.int64)
     shells_per_comp = np.zeros(n_comp, np.int64)
@@ -1084,7 +1153,7 @@ def _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre, exp_comp, e
     if F:
         # faces of one solid component sharing an edge belong to one shell
         ek = gs.ravel() * max(n_comp, 1) + np.repeat(comp[bowner], 3)
-        o = np.argsort(ek, kind="stable")
+        o = np.argsort(ek)
         same = ek[o][1:] == ek[o][:-1]
         shell = _n_components(F, o[:-1][same] // 3, o[1:][same] // 3)
         n_sh = int(shell.max()) + 1
@@ -1115,7 +1184,7 @@ def _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre, exp_comp, e
             problems.append(f"genus per component {genus}, expected {sorted(exp_genus)}")
     if not chi_ok:
         problems.append("odd Euler characteristic (non-manifold surface)")
-    vols = np.bincount(comp, weights=np.abs(_vol(pts, tets)), minlength=n_comp) if m else []
+    vols = np.bincount(comp, weights=np.abs(vol), minlength=n_comp) if m else []
     fig8 = {"n_components": n_comp, "genus_per_component": genus, "total_genus": total,
             "shells_per_component": sorted(int(s) for s in shells_per_comp),
             "component_volumes": sorted((float(v) for v in vols), reverse=True),
@@ -1136,12 +1205,6 @@ def _check_topology(pts, tets, sa, sb, bfaces, bowner, surf, centre, exp_comp, e
             f"{len(shared)} vertices shared by different components (touching at a point or edge)")
     p9 = PropertyResult("P9 separation", ok9, fig9, msg9, _where(pts[shared] + centre))
     return p8, p9
-
-
-def _vol(pts, tets):  # noqa: ANN001, ANN202
-    p = pts[tets]
-    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0],
-                                                             p[:, 3] - p[:, 0])) / 6.0
 
 
 def _check_volume(vol, region, stack, band):  # noqa: ANN001, ANN202
