@@ -66,7 +66,8 @@ def material_arrays(mesh: TetMesh, materials: Any
     ----------
     mesh : TetMesh
     materials : Material, or mapping of label to Material / preset name / {E, nu} / (E, nu)
-        A single material applies to every region.
+        A single material applies to every region; so does a one-entry mapping on a
+        mesh with a single unnamed region (``"region1"``, e.g. from a plain ``.vtu``).
 
     Returns
     -------
@@ -82,6 +83,10 @@ def material_arrays(mesh: TetMesh, materials: Any
     if isinstance(materials, (Material, str)):
         materials = {lab: materials for lab in regions.values()}
     materials = dict(materials)
+    (rid0, name0), = list(regions.items())[:1] or [(0, "")]
+    if len(regions) == 1 and len(materials) == 1 and name0 == f"region{rid0}":
+        # an unnamed single region (e.g. a plain .vtu) and one material: apply it
+        materials = {next(iter(regions.values())): next(iter(materials.values()))}
     missing = [lab for lab in regions.values() if lab not in materials]
     if missing:
         raise InputError(f"no material for region(s) {', '.join(map(repr, missing))}; the mesh "

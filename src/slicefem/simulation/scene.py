@@ -65,8 +65,12 @@ _TOP_KEYS = {"mesh", "contours", "labels", "element", "materials", "supports", "
              "output", "solver", "tol", "units", "title", "description"}
 
 
-def load_scene(source: str | os.PathLike[str] | Mapping[str, Any]) -> tuple[dict[str, Any], Path]:
+def load_scene(source: str | os.PathLike[str] | Mapping[str, Any],
+               base: str | os.PathLike[str] | None = None) -> tuple[dict[str, Any], Path]:
     """Read a scene: ``(dict, base directory for relative paths)``.
+
+    ``base`` (for a mapping) defaults to the current directory; for a file it is the file's
+    folder.
 
     Raises
     ------
@@ -74,7 +78,7 @@ def load_scene(source: str | os.PathLike[str] | Mapping[str, Any]) -> tuple[dict
         Unreadable TOML or unknown top-level keys.
     """
     if isinstance(source, Mapping):
-        scene, base = dict(source), Path.cwd()
+        scene, base = dict(source), Path(base) if base is not None else Path.cwd()
     else:
         p = Path(source)
         if not p.is_file():
@@ -129,7 +133,7 @@ def scene_mesh(scene: Mapping[str, Any], base: Path) -> TetMesh:
     if "file" in spec:
         mesh = _read_mesh_file(base / spec.pop("file"))
     elif "contours" in spec or "phantom" in spec:
-        from slicefem.meshing import reconstruct
+        from slicefem.meshing.reconstruct import reconstruct
 
         if "phantom" in spec:
             from slicefem import phantoms
@@ -295,8 +299,8 @@ def build_problem(scene: Mapping[str, Any], mesh: TetMesh) -> tuple[list[Support
 
 
 def run_scene(source: str | os.PathLike[str] | Mapping[str, Any], *,
-              output: str | os.PathLike[str] | None = None, write: bool = True
-              ) -> ElasticityResult:
+              output: str | os.PathLike[str] | None = None, write: bool = True,
+              base: str | os.PathLike[str] | None = None) -> ElasticityResult:
     """Run a scene (a TOML file or an already-parsed dict) and write its output.
 
     Parameters
@@ -306,13 +310,15 @@ def run_scene(source: str | os.PathLike[str] | Mapping[str, Any], *,
         Overrides ``[output] file``.
     write : bool, default: True
         Write the output file (when one is named).
+    base : path, optional
+        Folder that relative paths of a mapping scene refer to (default: the current one).
 
     Returns
     -------
     ElasticityResult
     """
-    scene, base = load_scene(source)
-    mesh = scene_mesh(scene, base)
+    scene, base_dir = load_scene(source, base)
+    mesh = scene_mesh(scene, base_dir)
     supports, loads = build_problem(scene, mesh)
     mats = scene.get("materials")
     if not mats:
@@ -321,7 +327,7 @@ def run_scene(source: str | os.PathLike[str] | Mapping[str, Any], *,
                               solver=str(scene.get("solver", "auto")),
                               tol=float(scene.get("tol", 1e-8)))
     out = scene.get("output", {})
-    target = output if output is not None else (base / out["file"] if "file" in out else None)
+    target = output if output is not None else (base_dir / out["file"] if "file" in out else None)
     if write and target is not None:
         result.write(str(target), quadratic=bool(out.get("quadratic", False)))
         log.info("wrote %s", target)
