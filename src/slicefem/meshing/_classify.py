@@ -1,8 +1,10 @@
 """Classification of slice simplices and of slab tetrahedra (spec §1.3–§1.8, §3).
 
-Class codes, per material and for the union of all materials ("solid"):
-``EXTERNAL = 0``, ``CONTOUR = 1``, ``INTERNAL = 2``. Row 0 of every class table is the
-union, row ``m`` material ``m``.
+Class codes ``EXTERNAL = 0``, ``CONTOUR = 1``, ``INTERNAL = 2`` are given for the
+*nested solids* ``U_j = {region id >= j}``, ``j = 1..R`` (row ``j - 1`` of every table):
+``U_1`` is the union of all labels, ``U_R`` the last label alone. Reconstructing every
+``U_j`` with the same slab triangulation and cut planes gives nested solids; region ``j``
+is ``U_j \\ U_{j+1}``, so materials share their interfaces and never overlap.
 """
 
 from __future__ import annotations
@@ -50,15 +52,18 @@ class SliceClasses:
         Region id of each triangle (0 = void).
     edge_key : (e,) int
         Sorted keys of the edges.
-    tri_cls, edge_cls, vert_cls : (R + 1, ·) int8
-        Class codes; row 0 the union of materials, row ``m`` material ``m``.
-    vert_blob : (n,) int
-        Solid connected component ("blob") of each vertex, -1 for void vertices.
-    n_blobs : int
-    blob_polygons : list of shapely geometry
-        The polygon of each blob.
+    tri_cls, edge_cls, vert_cls : (R, ·) int8
+        Class codes; row ``j - 1`` for the nested solid ``U_j``.
+    vert_blob : (R, n) int
+        Connected component ("blob") of ``U_j`` at each vertex, -1 outside ``U_j``.
+    n_blobs : list of int
+        Blobs per level.
+    blob_polygons : list of lists of shapely geometry
+        The polygon of each blob, per level.
     missing : (k, 2) int
         Contour sub-edges that are not edges of the triangulation (must be empty).
+    level_polygons : list of shapely geometry
+        ``U_j`` in this slice, per level (prepared for point tests).
     """
 
     n: int
@@ -70,9 +75,10 @@ class SliceClasses:
     edge_cls: NDArray[np.int8]
     vert_cls: NDArray[np.int8]
     vert_blob: NDArray[np.int64]
-    n_blobs: int
+    n_blobs: list
     blob_polygons: list
     missing: NDArray[np.int64]
+    level_polygons: list
 
     def lookup_tri(self, t: NDArray[np.int64]) -> NDArray[np.int64]:
         """Index of each triangle ``(k, 3)`` (local ids); raises if one is absent."""
@@ -171,49 +177,63 @@ def classify_slice(
         cen = p[ts].mean(axis=1)
         fill_comp[lost] = sl.region_at(cen[:, 0], cen[:, 1])
     tri_fill = fill_comp[comp]
-    # -- classes
+    # -- classes of the nested solids U_j = {fill >= j}, j = 1..R (row j - 1)
     R = n_regions
     fa = tri_fill[t0]
     fb = np.where(t1 >= 0, tri_fill[np.maximum(t1, 0)], 0)
-    tri_cls = np.zeros((R + 1, T), np.int8)
-    edge_cls = np.zeros((R + 1, E), np.int8)
-    tri_cls[0] = INTERNAL * (tri_fill > 0)
-    sa, sb = fa > 0, fb > 0
-    edge_cls[0] = np.where(sa & sb, INTERNAL, np.where(sa ^ sb, CONTOUR, EXTERNAL))
-    has = np.zeros((n, R + 1), bool)
-    has[tri.ravel(), np.repeat(tri_fill, 3)] = True
+    tri_cls = np.zeros((R, T), np.int8)
+    edge_cls = np.zeros((R, E), np.int8)
+    vert_cls = np.zeros((R, n), np.int8)
+    vert_blob = np.full((R, n), -1, dtype=np.int64)
+    n_blobs = []
+    blob_polygons = []
+    level_polygons = []
+    # lowest and highest fill around each vertex (void = 0; hull vertices see void)
     hull = ~inner
     he = np.c_[edge_key[hull] // n, edge_key[hull] % n].ravel()
-    has[he, 0] = True
-    n_kinds = has.sum(1)
-    vert_cls = np.zeros((R + 1, n), np.int8)
-    solid = has[:, 1:].any(1)
-    vert_cls[0] = np.where(solid & ~has[:, 0], INTERNAL, np.where(solid, CONTOUR, EXTERNAL))
-    for m in range(1, R + 1):
-        tri_cls[m] = INTERNAL * (tri_fill == m)
-        ma, mb = fa == m, fb == m
-        edge_cls[m] = np.where(ma & mb, INTERNAL, np.where(ma ^ mb, CONTOUR, EXTERNAL))
-        vert_cls[m] = np.where(has[:, m] & (n_kinds == 1), INTERNAL,
-                               np.where(has[:, m], CONTOUR, EXTERNAL))
-    # -- blobs: components of solid triangles across edges with solid on both sides
-    link = inner & sa & sb
-    g = coo_matrix((np.ones(int(link.sum())), (t0[link], t1[link])), shape=(T, T))
-    _, tcomp = connected_components(g, directed=False)
-    solid_t = np.flatnonzero(tri_fill > 0)
-    labels, blob_t = np.unique(tcomp[solid_t], return_inverse=True)
-    n_blobs = len(labels)
-    vert_blob = np.full(n, -1, dtype=np.int64)
-    vert_blob[tri[solid_t].ravel()] = np.repeat(blob_t, 3)
-    blob_polygons = _blob_polygons(sl, xy, tri[solid_t], blob_t, n_blobs)
+    vmin = np.full(n, np.iinfo(np.int64).max, np.int64)
+    vmax = np.full(n, -1, np.int64)
+    np.minimum.at(vmin, tri.ravel(), np.repeat(tri_fill, 3))
+    np.maximum.at(vmax, tri.ravel(), np.repeat(tri_fill, 3))
+    vmin[he] = 0
+    regions = sl.region_polygons()
+    for j in range(1, R + 1):
+        st = tri_fill >= j
+        sa, sb = fa >= j, fb >= j
+        tri_cls[j - 1] = INTERNAL * st
+        edge_cls[j - 1] = np.where(sa & sb, INTERNAL, np.where(sa ^ sb, CONTOUR, EXTERNAL))
+        vert_cls[j - 1] = np.where(vmin >= j, INTERNAL, np.where(vmax >= j, CONTOUR, EXTERNAL))
+        # blobs: components of U_j triangles across edges with U_j on both sides
+        link = inner & sa & sb
+        g = coo_matrix((np.ones(int(link.sum())), (t0[link], t1[link])), shape=(T, T))
+        _, tcomp = connected_components(g, directed=False)
+        solid_t = np.flatnonzero(st)
+        labels, blob_t = np.unique(tcomp[solid_t], return_inverse=True)
+        vert_blob[j - 1, tri[solid_t].ravel()] = np.repeat(blob_t, 3)
+        n_blobs.append(len(labels))
+        polys = [g_ for r, g_ in regions.items() if r >= j]
+        blob_polygons.append(_blob_polygons(polys, xy, tri[solid_t], blob_t, len(labels)))
+        lp = shapely.union_all(polys) if polys else shapely.Polygon()
+        shapely.prepare(lp)
+        level_polygons.append(lp)
     return SliceClasses(n, tri, key, tri_fill, edge_key, tri_cls, edge_cls, vert_cls,
-                        vert_blob, n_blobs, blob_polygons, missing)
+                        vert_blob, n_blobs, blob_polygons, missing, level_polygons)
 
 
-def _blob_polygons(sl: Slice, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202
-    """Polygon of each blob: the part of the slice's solid containing its largest triangle."""
+def circumcentres(p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Circumcentres of triangles ``(k, 3, 2)``."""
+    a = p[:, 0]
+    ba, ca = p[:, 1] - a, p[:, 2] - a
+    d = 2.0 * (ba[:, 0] * ca[:, 1] - ba[:, 1] * ca[:, 0])
+    d = np.where(d == 0, np.finfo(float).tiny, d)
+    b2, c2 = (ba**2).sum(1), (ca**2).sum(1)
+    return a + np.c_[(ca[:, 1] * b2 - ba[:, 1] * c2) / d, (ba[:, 0] * c2 - ca[:, 0] * b2) / d]
+
+
+def _blob_polygons(polys, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202
+    """Polygon of each blob: the part of the solid containing its largest triangle."""
     if n_blobs == 0:
         return []
-    polys = [p for p in sl.region_polygons().values()]
     solid = shapely.union_all(polys)
     parts = list(getattr(solid, "geoms", [solid]))
     p = xy[tri]

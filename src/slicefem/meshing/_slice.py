@@ -125,13 +125,26 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
         raise RuntimeError("Triangle moved an input vertex")  # pragma: no cover
     # Jitter the free Steiner points (never an input vertex, never a point on a contour):
     # Triangle's refinement of regular contours places interior points radially aligned
-    # with the neighbour's contour vertices, which gives near-flat slab tets.
+    # with the neighbour's contour vertices, which gives near-flat slab tets. Then
+    # triangulate again (conforming Delaunay, no refinement) so that every contour
+    # sub-edge is a Delaunay edge of the jittered set (Triangle splits encroached ones).
     vm = np.asarray(out["vertex_markers"]).ravel()
     free = np.flatnonzero(vm[len(xy):] == 0) + len(xy)
     if len(free):
         rng = np.random.default_rng([JITTER_SEED, k])
         v = v.copy()
         v[free] += rng.uniform(-JITTER, JITTER, (len(free), 2)) * spacing
+        pslg2 = {
+            "vertices": v,
+            "segments": np.asarray(out["segments"], dtype=np.int64),
+            "segment_markers": np.asarray(out["segment_markers"], dtype=np.int64).reshape(-1, 1),
+            "regions": pslg["regions"],
+        }
+        out = triangle.triangulate(pslg2, "pDAQ")
+        v2 = np.asarray(out["vertices"], dtype=np.float64)
+        if not np.array_equal(v2[: len(v)], v):
+            raise RuntimeError("Triangle moved an input vertex")  # pragma: no cover
+        v = v2
     segs = np.asarray(out["segments"], dtype=np.int64)
     mk = np.asarray(out["segment_markers"], dtype=np.int64).ravel()
     on_contour = mk >= 2

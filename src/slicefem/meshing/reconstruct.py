@@ -36,7 +36,14 @@ from scipy.sparse.csgraph import connected_components
 from slicefem._errors import InputError, MeshingError, SlicefemWarning, VerificationError
 from slicefem.contours import ContourStack
 from slicefem.mesh import TetMesh
-from slicefem.meshing._classify import CONTOUR, EXTERNAL, INTERNAL, SliceClasses, classify_slice
+from slicefem.meshing._classify import (
+    CONTOUR,
+    EXTERNAL,
+    INTERNAL,
+    SliceClasses,
+    classify_slice,
+)
+from slicefem.meshing._repair import Rings, repair_rings
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._subdivide import pieces
@@ -141,32 +148,43 @@ def _carrier_classes(kind, v, nA, CA: SliceClasses, CB: SliceClasses):  # noqa: 
     return c1, c2
 
 
-def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses):  # noqa: ANN001, ANN202
-    """Component id of every vertex of the slab (-1 void): union-find of blobs by L1, L2."""
-    nb_a, nb_b = CA.n_blobs, CB.n_blobs
+def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses, j: int):  # noqa: ANN001, ANN202
+    """Component id of every slab vertex in ``U_{j+1}`` (-1 outside): union-find of the
+    blobs of both slices by overlap (L2) and reverse tetrahedra (L1)."""
+    nb_a, nb_b = CA.n_blobs[j], CB.n_blobs[j]
     rows, cols = [], []
     # L2: overlap
-    for i, pa in enumerate(CA.blob_polygons):
-        for j, pb in enumerate(CB.blob_polygons):
+    for i, pa in enumerate(CA.blob_polygons[j]):
+        for k, pb in enumerate(CB.blob_polygons[j]):
             if not shapely.intersects(pa, pb):
                 continue
             ov = shapely.area(shapely.intersection(pa, pb))
             if ov >= OVERLAP_FRACTION * min(pa.area, pb.area):
                 rows.append(i)
-                cols.append(nb_a + j)
-    # L1: reverse tets, both in-plane edges internal (union classes)
-    rev = np.flatnonzero((kind == 2) & (c1[0] == INTERNAL) & (c2[0] == INTERNAL))
+                cols.append(nb_a + k)
+    # L1: reverse tets, both in-plane edges internal
+    rev = np.flatnonzero((kind == 2) & (c1[j] == INTERNAL) & (c2[j] == INTERNAL))
     if len(rev):
-        ba = CA.vert_blob[v[rev, 0]]
-        bb = CB.vert_blob[v[rev, 2] - nA]
+        ba = CA.vert_blob[j, v[rev, 0]]
+        bb = CB.vert_blob[j, v[rev, 2] - nA]
         ok = (ba >= 0) & (bb >= 0)
         rows.extend(ba[ok].tolist())
         cols.extend((nb_a + bb[ok]).tolist())
     n = nb_a + nb_b
+    if n == 0:
+        return np.full(CA.n + CB.n, -1, np.int64)
     g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     _, comp = connected_components(g, directed=False)
-    blob = np.r_[CA.vert_blob, np.where(CB.vert_blob >= 0, CB.vert_blob + nb_a, -1)]
+    blob = np.r_[CA.vert_blob[j], np.where(CB.vert_blob[j] >= 0, CB.vert_blob[j] + nb_a, -1)]
     return np.where(blob >= 0, comp[np.maximum(blob, 0)], -1).astype(np.int64)
+
+
+def _inter(comp, v):  # noqa: ANN001, ANN202
+    """Tets whose vertices (outside the solid ignored) lie in two components."""
+    cv = comp[v]
+    cmax = cv.max(1)
+    cmin = np.where(cv >= 0, cv, np.int64(1) << 62).min(1)
+    return (cmax >= 0) & (cmin != cmax)
 
 
 def _keep_table(c1, c2):  # noqa: ANN001, ANN202
@@ -174,22 +192,6 @@ def _keep_table(c1, c2):  # noqa: ANN001, ANN202
     lower = (c1 == INTERNAL) | ((c1 == CONTOUR) & (c2 != EXTERNAL))
     upper = (c2 == INTERNAL) | ((c2 == CONTOUR) & (c1 != EXTERNAL))
     return lower, upper
-
-
-def _material(c_own, c_other):  # noqa: ANN001, ANN202
-    """Region id of kept pieces: fixed claim > free claim > lowest touching material."""
-    R = c_own.shape[0] - 1
-    m = c_own.shape[1]
-    out = np.zeros(m, np.int32)
-    for r in range(R, 0, -1):  # reverse so that lower ids win
-        touch = c_own[r] != EXTERNAL
-        out[touch & (out == 0)] = r
-    for r in range(R, 0, -1):
-        free = (c_own[r] == CONTOUR) & (c_other[r] != EXTERNAL)
-        out[free] = r
-    for r in range(1, R + 1):
-        out[c_own[r] == INTERNAL] = r
-    return out
 
 
 # ---------------------------------------------------------------------------- main
@@ -201,6 +203,7 @@ def reconstruct(
     levels: str | int = "auto",
     progress: bool = False,
     verify: bool = True,
+    _debug: dict | None = None,
 ) -> Reconstruction:
     """Tetrahedral mesh of the solid bounded by a stack of contours, slice-exact.
 
@@ -336,22 +339,35 @@ def reconstruct(
         CA, CB = classes[k], classes[k + 1]
         kind, v, odd = _split_tets(slab_tets[k], nA, parity=True)
         c1, c2 = _carrier_classes(kind, v, nA, CA, CB)
-        comp = _components(kind, v, nA, c1, c2, CA, CB)
-        cv = comp[v]
-        cmax = cv.max(1)
-        cmin = np.where(cv >= 0, cv, np.iinfo(np.int64).max).min(1)
-        inter = (cmax >= 0) & (cmin != cmax)
-        lower, upper = _keep_table(c1[0], c2[0])
-        lower &= ~inter
-        upper &= ~inter
-        # Slivers (near-coplanar parents, e.g. parallel contour edges of scaled contours):
-        # their sub-tets would have rounding-level volumes of either sign. A sliver whose
-        # two carriers are contour simplices is free on both sides and only touches the
-        # slices along contour simplices: drop it (the surface takes its inner faces).
-        flat = _flat(slab_pts := _slab_points(S, z, k), v)
-        peel = flat & (c1[0] == CONTOUR) & (c2[0] == CONTOUR)
-        lower &= ~peel
-        upper &= ~peel
+        flat = _flat(_slab_points(S, z, k), v)
+        # nested solids U_1 ⊇ U_2 ⊇ ... : carrier table per level, intersected downwards
+        lower = np.zeros((R, len(kind)), bool)
+        upper = np.zeros((R, len(kind)), bool)
+        n_inter = 0
+        blocked = np.zeros((R, len(kind)), bool)
+        for j in range(R):
+            inter = _inter(_components(kind, v, nA, c1, c2, CA, CB, j), v)
+            lo, up = _keep_table(c1[j], c2[j])
+            # Slivers (near-coplanar parents, e.g. parallel contour edges of scaled
+            # contours) would give sub-tets of rounding-level volume of either sign. One
+            # whose carriers are both contour simplices is free on both sides and touches
+            # the slices only along them: drop it (the surface takes its inner faces).
+            peel = flat & (c1[j] == CONTOUR) & (c2[j] == CONTOUR)
+            blocked[j] = inter | peel
+            lo &= ~blocked[j]
+            up &= ~blocked[j]
+            if j:
+                lo &= lower[j - 1]
+                up &= upper[j - 1]
+            lower[j], upper[j] = lo, up
+            n_inter += int(inter.sum()) if j == 0 else 0
+        n_peel = int((flat & ~(lower[0] | upper[0])).sum())
+        level_lower = lower.sum(0)
+        level_upper = upper.sum(0)
+        rings = Rings(kind, v, odd)
+        rep_l = repair_rings(rings, level_lower, c1, blocked)
+        rep_u = repair_rings(rings, level_upper, c2, blocked)
+        lower, upper = level_lower > 0, level_upper > 0
         n_flat_kept = int((flat & (lower | upper)).sum())
         t_classify += time.perf_counter() - tc
         ts = time.perf_counter()
@@ -376,7 +392,11 @@ def reconstruct(
         vg_all = np.zeros((len(kind), 4), np.int64)
         vg_all[used] = vg
         sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
-        reg = np.where(layer == 0, _material(c1, c2)[parent], _material(c2, c1)[parent])
+        reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
+        if _debug is not None:
+            _debug.setdefault("slabs", []).append(dict(
+                kind=kind, v=g[v], cut=cut_all, c1=c1, c2=c2,
+                level_lower=level_lower, level_upper=level_upper, flat=flat))
         pts.append(mid)
         point_slice.append(np.full(len(mid), -1, np.int64))
         n_points += len(mid)
@@ -386,9 +406,12 @@ def reconstruct(
         layer_out.append(layer)
         per_slab.append({"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
                          "kept_whole": int((lower & upper).sum()),
-                         "cut": int((lower ^ upper).sum()), "inter_component": int(inter.sum()),
-                         "tets": int(len(sub)), "slivers_dropped": int(peel.sum()),
-                         "slivers_kept": n_flat_kept})
+                         "cut": int((lower ^ upper).sum()), "inter_component": n_inter,
+                         "tets": int(len(sub)), "slivers_dropped": n_peel,
+                         "slivers_kept": n_flat_kept,
+                         "rings_broken": rep_l["broken"] + rep_u["broken"],
+                         "rings_fixed": rep_l["fixed"] + rep_u["fixed"],
+                         "rings_left": rep_l["left"] + rep_u["left"]})
         t_sub += time.perf_counter() - ts
     times["classify"] = t_classify
     ts = time.perf_counter()
@@ -404,6 +427,8 @@ def reconstruct(
     used_p[tets.ravel()] = True
     remap = np.full(len(points), -1, np.int64)
     remap[used_p] = np.arange(int(used_p.sum()))
+    if _debug is not None:
+        _debug.update(points=points, remap=remap, S=S, classes=classes)
     mesh = TetMesh(points[used_p], remap[tets], region, stack.region_names,
                    point_data={"slice": np.concatenate(point_slice)[used_p]},
                    cell_data={"slab": slab, "layer": layer})
@@ -481,16 +506,11 @@ def _split_edges(sp: SlicePoints, missing: NDArray[np.int64]) -> SlicePoints:
 def _run_verify(mesh: TetMesh, stack: ContourStack) -> Any:
     try:
         from slicefem.meshing import verify as vmod
-    except ImportError:
+    except ImportError:  # pragma: no cover - the module is part of the package now
         return None
     result = vmod.verify(mesh, stack)
-    ok = getattr(result, "ok", None)
-    if ok is None and isinstance(result, dict):
-        ok = result.get("ok")
-    if ok is False:
-        summary = getattr(result, "summary", None)
-        msg = summary() if callable(summary) else str(result)
-        raise VerificationError(f"the reconstruction failed verification: {msg}", result)
+    if not getattr(result, "passed", True):
+        result.raise_if_failed()
     return result
 
 

@@ -554,8 +554,12 @@ def _odd_edges(faces: NDArray[np.int64], pts: NDArray[np.float64]) -> NDArray[np
     return np.stack([pts[odd // n, :2], pts[odd % n, :2]], axis=1)
 
 
-def _default_atol(stack: ContourStack, mesh: TetMesh | None = None) -> float:
-    b = stack.bounds
+def _default_atol(stack: ContourStack | None, mesh: TetMesh | None = None) -> float:
+    if stack is None:
+        b = (np.r_[mesh.points.min(axis=0), mesh.points.max(axis=0)]
+             if mesh is not None and mesh.n_points else np.zeros(6))
+    else:
+        b = stack.bounds
     size = float(max(b[3] - b[0], b[4] - b[1], b[5] - b[2], 0.0))
     mag = float(np.abs(b).max())
     if mesh is not None and mesh.n_points:
@@ -614,7 +618,7 @@ def _hausdorff(seg_a: NDArray[np.float64], seg_b: NDArray[np.float64]) -> tuple[
 # ----------------------------------------------------------------------------- verify
 def verify(
     mesh: TetMesh,
-    stack: ContourStack,
+    stack: ContourStack | None,
     *,
     expected_components: int | None = None,
     expected_genus: int | Sequence[int] | None = None,
@@ -634,7 +638,9 @@ def verify(
         Region ids must be the stack's region ids (``stack.labels[i]`` is id ``i + 1``);
         if the mesh has a single region and the stack several, sections are compared with
         the union of all labels.
-    stack : ContourStack
+    stack : ContourStack or None
+        The input the mesh represents. ``None`` checks the mesh alone: P3, P4, P10, P11
+        and P12 (which need the slices) are left out of the report.
     expected_components : int, optional
         Number of solid (face-connected) components expected (P8).
     expected_genus : int or sequence of int, optional
@@ -674,13 +680,19 @@ def verify(
     if m and (tets.min() < 0 or tets.max() >= n):
         raise InvalidMeshError(f"tet indices must lie in [0, {n}); got [{tets.min()}, "
                                f"{tets.max()}]")
-    atol = _default_atol(stack, mesh) if atol is None else float(atol)
-    zs = stack.z
+    if stack is None:
+        atol = _default_atol(None, mesh) if atol is None else float(atol)
+        zs = np.zeros(0)
+        b = np.r_[mesh.points.min(axis=0), mesh.points.max(axis=0)] if n else np.zeros(6)
+        region = np.asarray(mesh.region, np.int64)
+    else:
+        atol = _default_atol(stack, mesh) if atol is None else float(atol)
+        zs = stack.z
+        b = stack.bounds
+        region = _stack_regions(mesh, stack)
     # Work in coordinates centred on the stack: better conditioned far from the origin.
-    b = stack.bounds
     centre = np.array([(b[0] + b[3]) / 2, (b[1] + b[4]) / 2, 0.0])
     pts = np.array(mesh.points, float) - centre
-    region = _stack_regions(mesh, stack)
     props: dict[str, PropertyResult] = {}
     times: dict[str, float] = {}
 
@@ -761,9 +773,10 @@ def verify(
     t1 = time.perf_counter()
 
     # ---- P3, P4, P12: sections
-    p3, p4, p12 = _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol,
-                                  allow_terraces)
-    props["P3"], props["P4"] = p3, p4
+    if stack is not None:
+        p3, p4, p12 = _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol,
+                                      rtol, allow_terraces)
+        props["P3"], props["P4"] = p3, p4
     times["P3 P4 P12 sections"] = time.perf_counter() - t1
     t1 = time.perf_counter()
 
@@ -806,7 +819,8 @@ def verify(
     times["P7 P8 P9 surface, topology"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     # ---- P10 volume sanity
-    props["P10"] = _check_volume(vol, region, stack, volume_band)
+    if stack is not None:
+        props["P10"] = _check_volume(vol, region, stack, volume_band)
 
     # ---- P11 no straddling
     tz = pts[tets, 2]
@@ -817,14 +831,16 @@ def verify(
     ok = len(strad) == 0
     msg = ("every tet lies within one slab" if ok else
            f"{len(strad)} tets ({100 * fig['fraction']:.1f}%) straddle a slice plane")
-    props["P11"] = PropertyResult("P11 no straddling", ok, fig, msg,
-                                  _where(pts[tets[strad]].mean(axis=1) + centre))
-    props["P12"] = p12
+    if stack is not None:
+        props["P11"] = PropertyResult("P11 no straddling", ok, fig, msg,
+                                      _where(pts[tets[strad]].mean(axis=1) + centre))
+        props["P12"] = p12
 
     fp = mesh_fingerprint(mesh)
     times["P10 P11 fingerprint"] = time.perf_counter() - t1
     counts = {"n_points": n, "n_tets": m, "n_faces": nf,
-              "n_surface_faces": len(bslots), "n_slices": stack.n_slices,
+              "n_surface_faces": len(bslots),
+              "n_slices": stack.n_slices if stack is not None else 0,
               "n_regions": int((np.bincount(region) > 0).sum()) if m else 0, "atol": atol,
               "times": times}
     return VerificationReport(props, fp, counts, time.perf_counter() - t0)

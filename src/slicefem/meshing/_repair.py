@@ -1,0 +1,190 @@
+"""Ring repairs around cross edges (spec §4.5, R2/R3), on free pieces only.
+
+Around a cross edge ``(a, b)`` of a slab, the parent tets containing it form a cycle.
+The lower pieces of these parents all contain the half edge ``(a, a')`` and the upper
+pieces ``(a', b)``; the half edge is manifold only if the kept pieces of the ring form a
+single run (or none, or all). A ring with several runs is repaired by filling the
+smallest gap made only of *free* pieces (carrier a contour simplex: toggling them never
+changes a slice section), else by dropping the smallest run made only of free pieces.
+
+Rings are found vectorised (successor of each parent around each of its cross edges,
+from the exact orientation of the parent); only broken rings are walked in Python.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slicefem.meshing._classify import CONTOUR
+
+__all__ = ["Rings", "repair_rings"]
+
+# Cross edges (slots) per kind, and the two other slots of each.
+_CROSS = {
+    3: [(0, 3, 1, 2), (1, 3, 0, 2), (2, 3, 0, 1)],
+    2: [(0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2)],
+    1: [(0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2)],
+}
+
+
+def _perm_parity(p: NDArray[np.int64]) -> NDArray[np.bool_]:
+    inv = np.zeros(len(p), np.int64)
+    for i in range(4):
+        for j in range(i + 1, 4):
+            inv += p[:, i] > p[:, j]
+    return (inv % 2).astype(bool)
+
+
+class Rings:
+    """Cyclic rings of parents around every cross edge of one slab.
+
+    Parameters
+    ----------
+    kind : (m,) int
+    v : (m, 4) int
+        Sorted parent vertices (slab-local ids), slice-k first.
+    odd : (m,) bool
+        True where ``v`` is an odd permutation of the positive parent.
+    """
+
+    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], odd: NDArray[np.bool_]):
+        par, ea, eb, ec, ed = [], [], [], [], []
+        for typ, slots in _CROSS.items():
+            i = np.flatnonzero(kind == typ)
+            for sa, sb, sc, sd in slots:
+                perm = np.broadcast_to(np.array([sa, sb, sc, sd]), (len(i), 4))
+                pos = _perm_parity(perm) ^ odd[i]  # True: (a, b, c, d) is negative
+                c = np.where(pos, v[i, sd], v[i, sc])
+                d = np.where(pos, v[i, sc], v[i, sd])
+                par.append(i)
+                ea.append(v[i, sa])
+                eb.append(v[i, sb])
+                ec.append(c)
+                ed.append(d)
+        self.parent = np.concatenate(par)
+        a, b = np.concatenate(ea), np.concatenate(eb)
+        c, d = np.concatenate(ec), np.concatenate(ed)
+        n = int(v.max()) + 1 if v.size else 1
+        edge = a * n + b
+        self.edge_keys, self.edge = np.unique(edge, return_inverse=True)
+        # successor: the incidence whose "from" face (e, c) is my "to" face (e, d)
+        from_key = self.edge * n + c
+        to_key = self.edge * n + d
+        o = np.argsort(from_key)
+        j = np.searchsorted(from_key[o], to_key)
+        j = np.minimum(j, len(o) - 1)
+        hit = from_key[o[j]] == to_key
+        self.succ = np.where(hit, o[j], -1)
+        closed = np.ones(len(self.edge_keys), bool)
+        np.logical_and.at(closed, self.edge, hit)
+        self.closed = closed
+        self.n = n
+
+    def runs(self, kept: NDArray[np.bool_]) -> NDArray[np.int64]:
+        """Number of runs of kept parents around each cross edge (closed rings only;
+        0 for open ones)."""
+        k = kept[self.parent]
+        ks = np.where(self.succ >= 0, kept[self.parent[np.maximum(self.succ, 0)]], False)
+        ends = k & ~ks
+        out = np.bincount(self.edge, weights=ends, minlength=len(self.edge_keys)).astype(np.int64)
+        out[~self.closed] = 0
+        return out
+
+    def cycle(self, e: int) -> list[int]:
+        """Parents around cross edge ``e`` in cyclic order."""
+        start = int(np.flatnonzero(self.edge == e)[0])
+        out, i = [], start
+        while True:
+            out.append(int(self.parent[i]))
+            i = int(self.succ[i])
+            if i < 0 or i == start or len(out) > 10_000:
+                break
+        return out
+
+
+def _fix(cycle: list[int], kept: NDArray[np.bool_], free: NDArray[np.bool_],
+         addable: NDArray[np.bool_]) -> tuple[list[int], list[int]]:
+    """Pieces to add and to drop so that the ring has a single run."""
+    k = np.array([kept[p] for p in cycle])
+    n = len(k)
+    if k.all() or not k.any():
+        return [], []
+    # rotate so that the cycle starts at the beginning of a kept run
+    start = int(np.flatnonzero(k & ~np.roll(k, 1))[0])
+    order = [cycle[(start + i) % n] for i in range(n)]
+    kk = np.roll(k, -start)
+    # split into alternating runs: kept, gap, kept, gap, ...
+    runs = []
+    i = 0
+    while i < n:
+        j = i
+        while j < n and kk[j] == kk[i]:
+            j += 1
+        runs.append((bool(kk[i]), order[i:j]))
+        i = j
+    gaps = [r for flag, r in runs if not flag]
+    kept_runs = [r for flag, r in runs if flag]
+    fillable = [g for g in gaps if all(free[p] and addable[p] for p in g)]
+    droppable = [r for r in kept_runs if all(free[p] for p in r)]
+    need = len(gaps) - 1
+    add: list[int] = []
+    drop: list[int] = []
+    # cheapest: fill the smallest fillable gaps, or drop the smallest droppable runs
+    cand = sorted([(len(g), 0, g) for g in fillable] + [(len(r), 1, r) for r in droppable],
+                  key=lambda t: (t[0], t[1], t[2][0]))
+    for size, what, g in cand[:need]:
+        (add if what == 0 else drop).extend(g)
+    return add, drop
+
+
+def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
+                 blocked: NDArray[np.bool_], max_rounds: int = 6) -> dict[str, int]:
+    """Repair the rings of one layer in place.
+
+    Parameters
+    ----------
+    rings : Rings
+    level : (m,) int
+        Number of nested solids keeping each parent's piece of this layer (modified).
+    own : (R, m) int8
+        Class of the piece's carrier per level.
+    blocked : (R, m) bool
+        Pieces that must never be added (inter-component, slivers).
+
+    Returns
+    -------
+    dict
+        ``{"broken": rings found broken, "fixed": rings repaired, "left": still broken}``
+    """
+    R = own.shape[0]
+    stats = {"broken": 0, "fixed": 0, "left": 0}
+    for rnd in range(max_rounds):
+        changed = False
+        left = 0
+        for j in range(R):
+            kept = level > j
+            r = rings.runs(kept)
+            bad = np.flatnonzero(r > 1)
+            if rnd == 0:
+                stats["broken"] += len(bad)
+            free = own[j] == CONTOUR
+            addable = ~blocked[j]
+            for e in bad:
+                cyc = rings.cycle(int(e))
+                if not kept[cyc].any():
+                    continue
+                add, drop = _fix(cyc, level > j, free, addable)
+                if not add and not drop:
+                    left += 1
+                    continue
+                if add:
+                    level[add] = np.maximum(level[add], j + 1)
+                if drop:
+                    level[drop] = np.minimum(level[drop], j)
+                changed = True
+                stats["fixed"] += 1
+        stats["left"] = left
+        if not changed:
+            break
+    return stats
