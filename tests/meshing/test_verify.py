@@ -368,3 +368,66 @@ def test_empty_mesh_fails_cleanly(cylinder):
     rep = verify(TetMesh(np.zeros((0, 3)), np.zeros((0, 4), np.int64)), stack)
     assert not rep.passed and not rep["P1"].passed
     json.dumps(rep.to_dict())
+
+
+# ----------------------------------------------------------------------------- CLI
+@pytest.fixture
+def cylinder_files(cylinder, tmp_path):
+    from slicefem.io import write_contours, write_mesh
+
+    mesh, stack = cylinder
+    mpath, cpath = tmp_path / "cyl.vtu", tmp_path / "cyl.json"
+    write_mesh(mesh, mpath)
+    write_contours(stack, cpath)
+    return mpath, cpath, tmp_path
+
+
+def test_cli_check_passes_and_prints_the_summary(cylinder_files, capsys):
+    from slicefem.cli import main
+
+    mpath, cpath, _ = cylinder_files
+    assert main(["check", str(mpath), "--contours", str(cpath), "--expect-components", "1",
+                 "--expect-genus", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "PASSED" in out and "P3 exact sections" in out and "quality" in out
+
+
+def test_cli_check_json(cylinder_files, capsys):
+    from slicefem.cli import main
+
+    mpath, cpath, _ = cylinder_files
+    assert main(["check", str(mpath), "--contours", str(cpath), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["passed"] is True and rep["failed"] == []
+    assert rep["properties"]["P3"]["figures"]["max_area_rel_error"] < 1e-12
+    assert "min_dihedral" in rep["quality"]
+
+
+def test_cli_check_fails_with_exit_1(cylinder_files, capsys):
+    from slicefem.cli import main
+    from slicefem.io import write_contours
+
+    mpath, cpath, tmp = cylinder_files
+    assert main(["check", str(mpath), "--contours", str(cpath), "--expect-genus", "1"]) == 1
+    assert "P8 topology" in capsys.readouterr().out
+    zs = np.linspace(0.0, 1.0, 5)
+    loops = [[circle()] for _ in zs]
+    loops[3] = [circle(0.9)]
+    wrong = tmp / "wrong.json"
+    write_contours(ContourStack.from_arrays(zs, loops), wrong)
+    assert main(["check", str(mpath), "--contours", str(wrong)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL" in out and "z=0.75" in out
+
+
+def test_cli_check_without_contours_and_bad_input(cylinder_files, capsys, tmp_path):
+    from slicefem.cli import main
+
+    mpath, _, _ = cylinder_files
+    assert main(["check", str(mpath)]) == 0
+    assert "not checked" in capsys.readouterr().out
+    assert main(["check", str(tmp_path / "missing.vtu")]) == 2
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"slices": [{"z": 0, "contours": [{"points": [[0, 0], [1, 1]]}]}]}')
+    assert main(["check", str(mpath), "--contours", str(bad)]) == 2
+    assert "error" in capsys.readouterr().err
