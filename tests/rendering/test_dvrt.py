@@ -171,3 +171,23 @@ def test_shading_ambient_and_reflecting_voxels():
     assert top[0] / top[3] == pytest.approx(1.0, abs=1e-6)    # 0.2 + 0.8 * |n.l| = 1
     assert side[0] / side[3] == pytest.approx(0.2, abs=1e-6)  # n perpendicular to light
     assert r.counters["reflection_tables"] == 1
+
+
+def test_supersampled_texture_approaches_post_classification():
+    # a sharp-edged volume: pre-classification blurs the transfer function's edges; a
+    # finer texture brings DVRT closer to the post-classified reference
+    from slicefem.volume import ImageVolume
+    n = 25
+    x = np.arange(n) - 12.0
+    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
+    v = ImageVolume(np.clip(1 - np.sqrt(X ** 2 + Y ** 2 + Z ** 2) / 9.0, 0, 1) ** 0.5,
+                    spacing=(1.0, 1.0, 1.0), origin=(-12.0, -12.0, -12.0))
+    from slicefem.rendering.transfer import TransferFunction
+    tf = TransferFunction([[0, 1, 1, 1], [1, 1, 1, 1]], [[0, 0], [0.55, 0], [0.6, 0.4], [1, 0.4]])
+    cam = orbit_camera(v.bounds, 20, 30, size=(48, 48))
+    ref = reference_render(v, tf, cam, sample_distance=0.25)
+    p1 = psnr(ref.rgb, DVRTRenderer(v, tf).render(cam, sample_distance=0.25).rgb)
+    p2 = psnr(ref.rgb, DVRTRenderer(v, tf, supersample=2).render(cam, sample_distance=0.25).rgb)
+    assert p2 > p1 + 3.0
+    with pytest.raises(ValueError, match="supersample"):
+        DVRTRenderer(v, tf, supersample=0)

@@ -220,6 +220,16 @@ def _sample_planes(tex, origin, spacing, shape, focal, dvec, rvec, uvec, pix, h,
                 zimg[row, col] = tk
 
 
+def _upsampled(values: NDArray, f: int) -> NDArray:
+    """Trilinear upsampling by ``f`` keeping the corner samples ((n - 1) f + 1 per axis)."""
+    if f == 1:
+        return values
+    from scipy import ndimage
+    shape = [(n - 1) * f + 1 for n in values.shape]
+    coords = np.meshgrid(*[np.arange(m) / f for m in shape], indexing="ij", sparse=False)
+    return ndimage.map_coordinates(values, coords, order=1, mode="nearest", prefilter=False)
+
+
 class DVRTRenderer:
     """The 3D-texture renderer with its cached texture and invalidation events.
 
@@ -238,6 +248,10 @@ class DVRTRenderer:
         Direction the light travels, in world coordinates; None: a headlight along the view.
     second : ImageVolume, optional
         The second field of a value × field 2D transfer function.
+    supersample : int, default: 1
+        Texture resolution relative to the data (the values are trilinearly upsampled
+        before classification): 2 brings the texture method closer to post-classified ray
+        casting at 8x the texture memory.
 
     Attributes
     ----------
@@ -249,12 +263,18 @@ class DVRTRenderer:
     def __init__(self, volume: ImageVolume, tf: TransferFunction | TransferFunction2D, *,
                  materials=None, shade: bool = False, gradient_levels: int = 3,
                  light_direction: ArrayLike | None = None,
-                 second: ImageVolume | None = None) -> None:
+                 second: ImageVolume | None = None, supersample: int = 1) -> None:
         self.volume = volume
-        self._values = np.asarray(volume.values, dtype=np.float64)
+        f = int(supersample)
+        if f < 1:
+            raise ValueError(f"supersample must be >= 1; got {supersample}")
+        self.supersample = f
+        self._values = _upsampled(np.asarray(volume.values, dtype=np.float64), f)
+        self._tex_spacing = np.asarray(volume.spacing, float) / f
         self._tf = tf
         self._materials = None if materials is None else tuple(materials)
-        self._second = second
+        self._second = None if second is None else second.with_values(
+            _upsampled(np.asarray(second.values, dtype=np.float64), f))
         self.shade = bool(shade)
         self._levels = int(gradient_levels)
         self._light = None if light_direction is None else np.asarray(light_direction, float)
@@ -297,7 +317,7 @@ class DVRTRenderer:
     # -- stages -------------------------------------------------------------------------
     def _gradients(self) -> None:
         t = time.perf_counter()
-        g = np.stack(np.gradient(self._values, *self.volume.spacing), axis=-1)
+        g = np.stack(np.gradient(self._values, *self._tex_spacing), axis=-1)
         self._gmag = np.linalg.norm(g, axis=-1)
         self._table = unit_vector_table(self._levels)
         nz = self._gmag > 0
@@ -426,7 +446,8 @@ class DVRTRenderer:
         zimg = np.full((h, w), np.inf)
         co = np.array([c.origin for c in clip_planes], float).reshape(-1, 3)
         cn = np.array([c.normal for c in clip_planes], float).reshape(-1, 3)
-        _sample_planes(self._tex, vol.origin, vol.spacing, np.array(vol.shape, np.int64),
+        _sample_planes(self._tex, vol.origin, self._tex_spacing,
+                       np.array(self._values.shape, np.int64),
                        camera.focal, camera.direction, camera.right, camera.up, pix, h, w,
                        depths, polys, npoly, float(sample_distance),
                        float(self._tf.unit_distance), co, cn,
@@ -439,6 +460,7 @@ class DVRTRenderer:
             "renderer": "dvrt", "mapper": "dvrt", "sample_distance": sample_distance,
             "n_planes": int(len(depths)), "shade": self.shade,
             "n_unit_vectors": int(len(self._table)), "counters": dict(self.counters),
+            "supersample": self.supersample,
             "timings": dict(self.timings)})
 
 
