@@ -354,6 +354,8 @@ def test_tetgen_cylinder_straddles_and_is_measured():
     sag = 1 - np.cos(np.pi / n)
     assert rep["P4"].figures["max_hausdorff"] == pytest.approx(sag, rel=0.05)
     assert verify(mesh, stack, atol=1.1 * sag, rtol=2e-2, allow_terraces=True)["P4"].passed
+    # a coarse contour tolerance does not change which points lie on the planes
+    assert verify(mesh, stack, atol=0.5)["P11"].figures == rep["P11"].figures
 
 
 def test_single_region_mesh_is_compared_with_the_union_of_labels():

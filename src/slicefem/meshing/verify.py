@@ -430,7 +430,7 @@ def _crossing_triangles(pts: NDArray[np.float64], tets: NDArray[np.int64],
     cross = (below[rows, la] & above[rows, lb]) | (above[rows, la] & below[rows, lb])
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (zk - pa[:, :, 2]) / (pb[:, :, 2] - pa[:, :, 2])
-    xe = pa[:, :, :2] + s[:, :, None] * (pb[:, :, :2] - pa[:, :, :2])
+        xe = pa[:, :, :2] + s[:, :, None] * (pb[:, :, :2] - pa[:, :, :2])
     valid = np.concatenate([on, cross], axis=1)                # (q, 10)
     cand = np.where(valid[:, :, None], np.concatenate([p[:, :, :2], xe], axis=1), 0.0)
     nval = valid.sum(axis=1)
@@ -623,6 +623,7 @@ def verify(
     expected_components: int | None = None,
     expected_genus: int | Sequence[int] | None = None,
     atol: float | None = None,
+    plane_atol: float | None = None,
     rtol: float = 1e-9,
     volume_band: float = 0.3,
     allow_terraces: bool = False,
@@ -646,8 +647,11 @@ def verify(
     expected_genus : int or sequence of int, optional
         Total genus (int) or the sorted genus of each component (P8).
     atol : float, optional
-        Distance below which a point is on a plane or on a contour (P3, P4, P11).
+        Distance below which a section boundary is on the input contours (P4).
         Default: ``1e-9 ×`` the stack size (and no less than 64 ulp of the coordinates).
+    plane_atol : float, optional
+        Distance below which a point lies on a slice plane (P3, P4, P11, P12); same
+        default as ``atol``. Raise it for meshes read from files with rounded coordinates.
     rtol : float, default: 1e-9
         Relative tolerance of section areas (P3), material overlaps (P12) and the
         surface-volume identity (P7).
@@ -681,15 +685,17 @@ def verify(
         raise InvalidMeshError(f"tet indices must lie in [0, {n}); got [{tets.min()}, "
                                f"{tets.max()}]")
     if stack is None:
-        atol = _default_atol(None, mesh) if atol is None else float(atol)
+        atol0 = _default_atol(None, mesh)
         zs = np.zeros(0)
         b = np.r_[mesh.points.min(axis=0), mesh.points.max(axis=0)] if n else np.zeros(6)
         region = np.asarray(mesh.region, np.int64)
     else:
-        atol = _default_atol(stack, mesh) if atol is None else float(atol)
+        atol0 = _default_atol(stack, mesh)
         zs = stack.z
         b = stack.bounds
         region = _stack_regions(mesh, stack)
+    atol = atol0 if atol is None else float(atol)
+    patol = atol0 if plane_atol is None else float(plane_atol)
     # Work in coordinates centred on the stack: better conditioned far from the origin.
     centre = np.array([(b[0] + b[3]) / 2, (b[1] + b[4]) / 2, 0.0])
     pts = np.array(mesh.points, float) - centre
@@ -775,7 +781,7 @@ def verify(
     # ---- P3, P4, P12: sections
     if stack is not None:
         p3, p4, p12 = _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol,
-                                      rtol, allow_terraces)
+                                      patol, rtol, allow_terraces)
         props["P3"], props["P4"] = p3, p4
     times["P3 P4 P12 sections"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -824,7 +830,7 @@ def verify(
 
     # ---- P11 no straddling
     tz = pts[tets, 2]
-    lo, hi = _straddled_range(tz.min(axis=1), tz.max(axis=1), zs, atol) if m else (
+    lo, hi = _straddled_range(tz.min(axis=1), tz.max(axis=1), zs, patol) if m else (
         np.zeros(0, np.int64),) * 2
     strad = np.flatnonzero(hi > lo)
     fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
@@ -842,6 +848,7 @@ def verify(
               "n_surface_faces": len(bslots),
               "n_slices": stack.n_slices if stack is not None else 0,
               "n_regions": int((np.bincount(region) > 0).sum()) if m else 0, "atol": atol,
+              "plane_atol": patol,
               "times": times}
     return VerificationReport(props, fp, counts, time.perf_counter() - t0)
 
@@ -859,13 +866,13 @@ def _stack_regions(mesh: TetMesh, stack: ContourStack) -> NDArray[np.int64]:
     return region
 
 
-def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol,  # noqa: ANN001
+def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, patol, rtol,  # noqa: ANN001
                     allow_terraces):  # noqa: ANN001, ANN202
     zs = stack.z
     n_lab = stack.n_regions
     union_mode = int((np.bincount(region) > 0).sum()) == 1 and n_lab > 1
     reg_used = np.ones_like(region) if union_mode else region
-    tri, reg, sl, fv_in, dup, _ = _section_triangles(pts, tets, reg_used, zs, atol)
+    tri, reg, sl, fv_in, dup, _ = _section_triangles(pts, tets, reg_used, zs, patol)
     n_in = len(fv_in)
     nr = int(max(reg.max(initial=0), n_lab)) + 1
     key = sl * nr + reg
@@ -959,7 +966,7 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, rtol
     p3 = PropertyResult("P3 exact sections", ok3, fig3, msg3, where3)
 
     # P4: boundary on contours + terraces
-    terr_area, terr_where, n_terr = _terraces(pts, bfaces, bowner, stack, atol, off)
+    terr_area, terr_where, n_terr = _terraces(pts, bfaces, bowner, stack, patol, off)
     ok4 = worst_h <= atol and (allow_terraces or n_terr == 0)
     fig4 = {"max_hausdorff": worst_h, "atol": atol, "n_terrace_faces": n_terr,
             "terrace_area": terr_area}

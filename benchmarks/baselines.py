@@ -1,0 +1,146 @@
+"""Baselines for the reconstruction benchmark, measured in the same run.
+
+* :func:`cgal_slab_delaunay` — the lower bound: the bare CGAL 3D Delaunay of the input
+  contour points, slab by slab (two slices at a time), with the tets extracted to numpy
+  arrays. No Steiner points, no classification, no cutting.
+* :func:`rasterised_pipeline` — what a user does today without slicefem: rasterise the
+  contours into a voxel mask (one voxel layer per slice), marching cubes
+  (scikit-image), then TetGen on the extracted surface. One material (the union of all
+  labels), like the usual surface-based route.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slicefem.contours import ContourStack
+from slicefem.mesh import TetMesh
+
+__all__ = ["cgal_delaunay_tets", "cgal_slab_delaunay", "rasterised_pipeline"]
+
+
+def _shm() -> str | None:
+    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+
+
+def cgal_delaunay_tets(points: NDArray[np.float64]) -> tuple[NDArray[np.int64], float, float]:
+    """CGAL Delaunay of ``points`` with the finite tets as an ``(m, 4)`` index array.
+
+    Returns ``(tets, t_insert, t_extract)``. Extraction: CGAL's text dump (``write_to_file``
+    to a RAM disk, ~1 µs per cell, parsed by numpy) plus one pass over
+    ``finite_vertices()`` to map the dump's vertex order back to the input (the dump
+    prints rounded coordinates, so they are never used to identify points).
+    """
+    from CGAL.CGAL_Kernel import Point_3
+    from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
+
+    t0 = time.perf_counter()
+    dt = Delaunay_triangulation_3()
+    dt.insert([Point_3(x, y, z) for x, y, z in np.asarray(points, float).tolist()])
+    t1 = time.perf_counter()
+    order = np.array([(p.x(), p.y(), p.z()) for p in (v.point() for v in dt.finite_vertices())])
+    fd, name = tempfile.mkstemp(suffix=".cgal", dir=_shm())
+    os.close(fd)
+    try:
+        dt.write_to_file(name)
+        with open(name, "rb") as fh:
+            raw = fh.read()
+    finally:
+        os.unlink(name)
+    n = len(order)
+    lines = raw.split(b"\n", n + 3)
+    m = int(lines[n + 2])
+    cells = np.array(lines[n + 3].split(maxsplit=4 * m)[: 4 * m], dtype=np.int64).reshape(m, 4)
+    cells = cells[(cells > 0).all(axis=1)] - 1
+    ia = np.lexsort(order.T[::-1])
+    ib = np.lexsort(np.asarray(points, float).T[::-1])
+    perm = np.empty(n, np.int64)
+    perm[ia] = ib
+    tets = perm[cells]
+    return tets, t1 - t0, time.perf_counter() - t1
+
+
+def cgal_slab_delaunay(stack: ContourStack) -> dict[str, Any]:
+    """The bare CGAL Delaunay of each slab's contour points, tets as arrays.
+
+    Returns
+    -------
+    dict
+        ``insert``, ``extract``, ``total`` (s), ``n_tets`` (sum over slabs), ``n_points``.
+    """
+    pts = [np.c_[np.concatenate(s.loops), np.full(s.n_points, s.z)] for s in stack.slices]
+    t_ins = t_ext = 0.0
+    n_tets = 0
+    t0 = time.perf_counter()
+    for k in range(stack.n_slices - 1):
+        tets, a, b = cgal_delaunay_tets(np.concatenate([pts[k], pts[k + 1]]))
+        t_ins += a
+        t_ext += b
+        n_tets += len(tets)
+    return {"insert": t_ins, "extract": t_ext, "total": time.perf_counter() - t0,
+            "n_tets": n_tets, "n_points": stack.n_points}
+
+
+def _orient(points: NDArray[np.float64], tets: NDArray[np.int64]) -> NDArray[np.int64]:
+    p = points[tets]
+    v = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
+    tets = tets.copy()
+    tets[v < 0] = tets[v < 0][:, [1, 0, 2, 3]]
+    return tets
+
+
+def rasterised_pipeline(stack: ContourStack, pixel: float, *, tetgen_quality: bool = True
+                        ) -> tuple[TetMesh, dict[str, Any]]:
+    """Rasterise → marching cubes → TetGen, the usual route from contours to a tet mesh.
+
+    Parameters
+    ----------
+    stack : ContourStack
+    pixel : float
+        In-plane voxel size. The z spacing is the slice spacing (one voxel layer per
+        slice; the slices must be evenly spaced), padded with an empty layer at both ends.
+    tetgen_quality : bool, default: True
+        TetGen's quality refinement (``-q``), as a user would run it for FE.
+
+    Returns
+    -------
+    mesh : TetMesh
+        One region (the union of all labels), in the stack's coordinates.
+    info : dict
+        Stage times (s) ``rasterise``, ``marching_cubes``, ``tetgen``, ``total``; counts.
+    """
+    import tetgen
+    from skimage.measure import marching_cubes
+
+    t0 = time.perf_counter()
+    zs = stack.z
+    h = np.diff(zs)
+    if len(h) and np.ptp(h) > 1e-9 * h.mean():
+        raise ValueError("rasterised_pipeline needs evenly spaced slices")
+    b = stack.bounds
+    x = np.arange(b[0] - pixel, b[3] + 2 * pixel, pixel)
+    y = np.arange(b[1] - pixel, b[4] + 2 * pixel, pixel)
+    X, Y = np.meshgrid(x, y)                         # (ny, nx)
+    vol = np.zeros((stack.n_slices + 2, len(y), len(x)), np.uint8)
+    for k, s in enumerate(stack.slices):
+        vol[k + 1] = s.region_at(X, Y) > 0
+    t1 = time.perf_counter()
+    dz = float(h.mean()) if len(h) else pixel
+    verts, faces, _, _ = marching_cubes(vol.astype(np.float32), 0.5, spacing=(dz, pixel, pixel))
+    # (z, y, x) → (x, y, z) in stack coordinates
+    verts = np.c_[verts[:, 2] + x[0], verts[:, 1] + y[0], verts[:, 0] + zs[0] - dz]
+    t2 = time.perf_counter()
+    tg = tetgen.TetGen(verts, faces.astype(np.int32))
+    nodes, elems = tg.tetrahedralize(quality=tetgen_quality, minratio=1.5)[:2]
+    t3 = time.perf_counter()
+    mesh = TetMesh(nodes, _orient(nodes, elems.astype(np.int64)))
+    info = {"rasterise": t1 - t0, "marching_cubes": t2 - t1, "tetgen": t3 - t2,
+            "total": t3 - t0, "n_voxels": int(vol.size), "n_surface_faces": int(len(faces)),
+            "n_tets": mesh.n_tets, "pixel": pixel}
+    return mesh, info
