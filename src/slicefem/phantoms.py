@@ -784,6 +784,12 @@ class Phantom:
         return ContourStack.from_arrays(keep, contours, labels, label_order=self.labels,
                                         source=f"phantom:{self.name}")
 
+    def section(self, z: float, points_per_contour: int | None = None
+                ) -> list[tuple[str, NDArray[np.float64]]]:
+        """The contours of the section at any height ``z``: ``[(label, (k, 2) loop)]``."""
+        k = int(points_per_contour or self._geo.default_points)
+        return [(lab, lp * self.size) for lab, lp in self._geo.loops(float(z) / self.size, k)]
+
     # ------------------------------------------------------------------ analytic truth
     def region_at(self, x: ArrayLike, y: ArrayLike, z: ArrayLike) -> NDArray[np.int64]:
         """Region id (1-based, 0 = void) of points of the continuous solid; broadcasts."""

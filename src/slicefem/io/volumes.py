@@ -11,15 +11,17 @@ package's convention, ``values[i, j, k]`` at ``origin + spacing * (i, j, k)`` wi
 positive spacing; oblique images are refused.
 
 Contours (:func:`contours_from_labels`). Layers ``[(name_1, values_1), ..., (name_n,
-values_n)]`` are given outer → inner. Per slice, the mask of layer ``i`` is its own voxels
-plus those of its holes that hold only deeper layers (a hole holding void or an outer
-layer stays a hole: a same-label contour, void by the even-odd rule). So the enamel
-contour encloses the dentin and pulp it covers, while a root without enamel gets only a
-dentin contour. Each mask is traced by marching squares (scikit-image, foreground
+values_n)]`` are given outer → inner. Per slice, from the innermost layer out, the mask of
+layer ``i`` is its own voxels plus the voxels of its holes that lie within the outline of
+a deeper layer (void inside a deeper layer is that layer's hole contour, which voids every
+label around it). A hole of layer ``i`` holding void or an outer layer stays a hole: a
+same-label contour, void by the even-odd rule. So the enamel contour encloses the dentin
+and pulp it covers, a canal left out of the labels is one dentin hole contour, and a root
+without enamel gets only a dentin contour. Each mask is traced by marching squares (scikit-image, foreground
 4-connected, background 8-connected, one consistent saddle rule, so no contour touches
-itself). Deeper masks are traced at a level a little above 1/2 (up to 0.6), so where a
-deeper layer borders a hole of an outer one the two contours stay apart instead of
-sharing vertices. A final check classifies every voxel whose 3×3 neighbourhood is one
+itself). Where a deeper mask shares a pixel edge with an outer one (a deeper layer
+bordering a hole of an outer layer), that deeper mask is traced at a level a little above
+1/2 (up to 0.6), so the two contours stay apart instead of sharing a vertex. A final check classifies every voxel whose 3×3 neighbourhood is one
 layer with the contours and raises if the layering disagrees (labels given in the wrong
 order).
 """
@@ -626,11 +628,18 @@ def contours_from_labels(vol: ImageVolume, *, labels: Any = None, axis: int = 2,
             continue
         f = np.pad(f, 1)
         sl_loops, sl_labs = [], []
+        edges: list[tuple[NDArray, NDArray]] = []
+        masks = _layer_masks(f, n_layers)
         for i in range(1, n_layers + 1):
-            mask = _layer_mask(f, i)
+            mask = masks[i - 1]
             if not mask.any():
                 continue
-            level = 0.5 + 0.1 * (i - 1) / max(n_layers - 1, 1)
+            # A pixel edge on the boundary of two masks would put a vertex of both contours
+            # at its midpoint: trace such a deeper mask a little above 1/2 instead.
+            eh, ev = mask[1:, :] != mask[:-1, :], mask[:, 1:] != mask[:, :-1]
+            shared = any((eh & a).any() or (ev & b).any() for a, b in edges)
+            edges.append((eh, ev))
+            level = 0.6 - 0.1 * 0.5 ** (i - 1) if shared else 0.5  # 0.55, 0.575, ... < 0.6
             for c in find_contours(mask.astype(np.float64), level, fully_connected="low"):
                 pts = np.c_[ou + su * (c[:, 0] - 1.0), ov + sv * (c[:, 1] - 1.0)]
                 if simplify > 0:
@@ -650,26 +659,37 @@ def contours_from_labels(vol: ImageVolume, *, labels: Any = None, axis: int = 2,
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 
-def _layer_mask(f: NDArray, i: int) -> NDArray[np.bool_]:
-    """Pixels of layer ``i`` plus the holes of layer ``i`` that hold only deeper layers.
+def _holes(own: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Pixels enclosed by ``own``: 8-connected components of the complement that do not
+    touch the (padded) border, matching the 4-connected foreground of
+    ``find_contours(fully_connected="low")``."""
+    from scipy.ndimage import label
 
-    Holes are the 8-connected components of the complement not touching the (padded)
-    border, matching the 4-connected foreground of ``find_contours(fully_connected="low")``.
-    """
-    from scipy.ndimage import label, minimum
-
-    own = f == i
-    if not own.any():
-        return own
     comp, n = label(~own, structure=_EIGHT)
     if n == 0:
-        return own
-    lowest = np.asarray(minimum(f, comp, index=np.arange(1, n + 1)))
-    border = np.unique(np.r_[comp[0], comp[-1], comp[:, 0], comp[:, -1]])
-    fill = np.zeros(n + 1, dtype=bool)
-    fill[1:] = lowest > i
-    fill[border] = False
-    return own | fill[comp]
+        return np.zeros_like(own)
+    inner = np.ones(n + 1, dtype=bool)
+    inner[0] = False
+    inner[np.unique(np.r_[comp[0], comp[-1], comp[:, 0], comp[:, -1]])] = False
+    return inner[comp]
+
+
+def _layer_masks(f: NDArray, n_layers: int) -> list[NDArray[np.bool_]]:
+    """Mask of each layer (1-based index ``i`` at position ``i - 1``), inner first.
+
+    Layer ``i`` takes its own pixels plus the pixels of its holes that lie within a deeper
+    layer's outline (the deeper layer's mask with its holes filled: void inside a deeper
+    layer is that layer's hole, so the outer layers enclose it).
+    """
+    masks: list[NDArray[np.bool_]] = [np.zeros(f.shape, bool)] * n_layers
+    covered = np.zeros(f.shape, dtype=bool)  # union of the outlines of deeper layers
+    for i in range(n_layers, 0, -1):
+        own = f == i
+        if own.any():
+            mask = own | (_holes(own) & covered)
+            masks[i - 1] = mask
+            covered |= mask | _holes(mask)
+    return masks
 
 
 def _simplified(pts: NDArray, tol: float) -> NDArray:
