@@ -1,0 +1,1119 @@
+"""Better element shapes with the geometry kept: :func:`improve`.
+
+What is kept (the *constraint facets*): every boundary face, every face between two
+regions, and every face lying in an input slice plane (these are interior faces, but
+they carry the exact sections). Their union never changes: points may be *added* on
+them, none is moved off them, so the sections at the input slices stay exact.
+
+Steps, each accepted only when every volume stays positive, every region keeps its
+volume, the kept geometry checks out (and :func:`slicefem.meshing.verify.verify` passes
+when the stack is given) and the worst shape is not worse than before:
+
+1. **Refine the slice planes.** At each slice, the in-plane faces are re-triangulated
+   (Triangle, every old vertex kept, no point added on the contour / interface edges,
+   ``-Y``) to triangles of about the local slab thickness (or the size field), so the
+   flat slabs can hold well-shaped tets. New points lie in the plane inside the old faces.
+2. **Re-mesh the cells** between the constraint facets (TetGen ``-pYq`` with the facets
+   kept as they are, or Gmsh with the Netgen optimiser on the same fixed surfaces), one
+   region attribute per cell; void cells are dropped.
+3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
+   is kept only where the worst dihedral angle of the vertex star gets better.
+
+The boundary's own triangles limit what any tet touching them can reach: a needle
+boundary triangle (contours sampled much finer than the slice spacing) forces a poor tet.
+:func:`geometric_bound` reports that limit (the best radius ratio / dihedral angle a tet
+on each facet triangle could have) so the report says what the kept geometry allows.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from slicefem._errors import InputError, MeshingError
+from slicefem.mesh import TET_FACES, TetMesh, tet_volumes
+from slicefem.meshing.quality import quality_summary, tet_quality, tet_quality_arrays
+from slicefem.meshing.sizing import SizeField, parse_size
+
+__all__ = [
+    "ImproveReport",
+    "constraint_faces",
+    "geometric_bound",
+    "improve",
+    "kept_geometry",
+    "simplify_stack",
+    "slice_planes",
+]
+
+log = logging.getLogger(__name__)
+
+_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+
+
+# ---------------------------------------------------------------------------- report
+@dataclass(frozen=True, slots=True)
+class ImproveReport:
+    """What :func:`improve` did.
+
+    Attributes
+    ----------
+    before, after : dict
+        :func:`slicefem.meshing.quality.quality_summary` of the input and the result.
+    steps : list of dict
+        One entry per step: ``name``, ``accepted``, ``reason``, ``time_s``, ``n_tets``,
+        ``min_dihedral``, ``p1_dihedral``, ``min_radius_ratio``.
+    geometry : dict
+        :func:`kept_geometry` of the result against the input.
+    bound : dict
+        :func:`geometric_bound` of the kept facets.
+    verification : dict or None
+        ``VerificationReport.to_dict()`` of the result when a stack was given.
+    deviation : float or None
+        With a tolerance: the largest distance of the simplified contours from the input.
+    targets : dict
+        ``min_dihedral`` and ``p1_dihedral`` asked for, and whether they were reached.
+    time_s : float
+    """
+
+    before: dict[str, Any]
+    after: dict[str, Any]
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    geometry: dict[str, Any] = field(default_factory=dict)
+    bound: dict[str, Any] = field(default_factory=dict)
+    verification: dict[str, Any] | None = None
+    deviation: float | None = None
+    targets: dict[str, Any] = field(default_factory=dict)
+    time_s: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict."""
+        return {"before": self.before, "after": self.after, "steps": self.steps,
+                "geometry": self.geometry, "bound": self.bound,
+                "verification": self.verification, "deviation": self.deviation,
+                "targets": self.targets, "time_s": self.time_s}
+
+    def summary(self) -> str:
+        """A one-screen table of quality before and after."""
+        rows = [("tets", "n_tets", "count", "{:.0f}")]
+        lines = [f"{'measure':<22}{'before':>12}{'after':>12}"]
+        for label, key, stat, fmt in rows + [
+                ("min dihedral (deg)", "min_dihedral", "min", "{:.2f}"),
+                ("1% dihedral (deg)", "min_dihedral", "p1", "{:.2f}"),
+                ("median dihedral", "min_dihedral", "median", "{:.2f}"),
+                ("max dihedral (deg)", "max_dihedral", "max", "{:.2f}"),
+                ("min radius ratio", "radius_ratio", "min", "{:.4f}"),
+                ("1% radius ratio", "radius_ratio", "p1", "{:.4f}"),
+                ("min scaled Jacobian", "scaled_jacobian", "min", "{:.4f}")]:
+            b, a = self.before[key][stat], self.after[key][stat]
+            lines.append(f"{label:<22}{fmt.format(b):>12}{fmt.format(a):>12}")
+        for s in self.steps:
+            lines.append(f"step {s['name']:<14} {'kept' if s['accepted'] else 'refused':<8} "
+                         f"{s.get('reason', '')} ({s['time_s']:.2f} s)")
+        g = self.geometry
+        if g:
+            lines.append(f"geometry kept: {'yes' if g.get('kept') else 'NO'} (old facet points "
+                         f"{g.get('old_points_kept')}/{g.get('old_points')}, "
+                         f"{g.get('added_points', 0)} added, max off-facet "
+                         f"{g.get('max_added_distance', 0.0):.2g})")
+        if self.bound:
+            b = self.bound
+            lines.append(f"kept geometry allows: min dihedral <= {min(b['min_dihedral'], b['min_wedge']):.2f}"
+                         f" deg (sharpest wedge {b['min_wedge']:.2f} deg, {b['wedges_below_10']} wedge"
+                         f" edges < 10 deg), radius ratio <= {b['radius_ratio']:.4f}")
+        if self.verification is not None:
+            lines.append(f"verification: {'PASSED' if self.verification['passed'] else 'FAILED'}")
+        if self.deviation is not None:
+            lines.append(f"tolerance: contours moved by at most {self.deviation:.4g}")
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- faces
+@dataclass(frozen=True, slots=True)
+class _Faces:
+    """Unique faces of a tet mesh: outward of ``t0``; ``t1 = -1`` on the boundary."""
+
+    faces: NDArray[np.int64]
+    t0: NDArray[np.int64]
+    t1: NDArray[np.int64]
+
+
+def _unique_faces(tets: NDArray[np.int64]) -> _Faces:
+    allf = tets[:, TET_FACES].reshape(-1, 3)
+    key = np.sort(allf, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    order = np.argsort(inv, kind="stable")
+    starts = np.r_[0, np.flatnonzero(np.diff(inv[order])) + 1]
+    occ0 = order[starts]
+    two = cnt[inv[occ0]] >= 2
+    occ1 = np.full(len(occ0), -1)
+    occ1[two] = order[starts[two] + 1]
+    return _Faces(allf[occ0], occ0 // 4, np.where(occ1 >= 0, occ1 // 4, -1))
+
+
+def slice_planes(mesh: TetMesh, stack: Any = None) -> NDArray[np.float64]:
+    """Heights of the planes whose faces are kept.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    stack : ContourStack, optional
+        Its slice heights when given; otherwise every height at which some face of the
+        mesh lies flat (a conservative superset of the input slices).
+
+    Returns
+    -------
+    (k,) float, sorted
+    """
+    if stack is not None:
+        return np.asarray(stack.z, float)
+    f = _unique_faces(mesh.tets).faces
+    z = mesh.points[f][:, :, 2]
+    flat = (z == z[:, :1]).all(axis=1)
+    return np.unique(z[flat, 0])
+
+
+def _plane_index(points: NDArray[np.float64], faces: NDArray[np.int64], planes: NDArray[np.float64],
+                 tol: float) -> NDArray[np.int64]:
+    """Index of the plane each face lies in, or -1."""
+    if len(planes) == 0:
+        return np.full(len(faces), -1)
+    z = points[faces][:, :, 2]
+    k = np.clip(np.searchsorted(planes, z[:, 0]), 0, len(planes) - 1)
+    km = np.clip(k - 1, 0, len(planes) - 1)
+    k = np.where(np.abs(planes[km] - z[:, 0]) < np.abs(planes[k] - z[:, 0]), km, k)
+    on = (np.abs(z - planes[k][:, None]) <= tol).all(axis=1)
+    return np.where(on, k, -1)
+
+
+def _tol(mesh: TetMesh) -> float:
+    ext = float(np.ptp(mesh.points, axis=0).max()) if mesh.n_points else 1.0
+    return 1e-9 * max(ext, 1e-300)
+
+
+def constraint_faces(mesh: TetMesh, planes: NDArray[np.float64] | None = None
+                     ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The faces :func:`improve` keeps: boundary, interfaces, slice-plane faces.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    planes : (k,) float, optional
+        Slice heights (default :func:`slice_planes` of the mesh).
+
+    Returns
+    -------
+    faces : (f, 3) int
+        Outward of ``t0``.
+    t0, t1 : (f,) int
+        The tets on either side (``t1 = -1`` on the boundary).
+    """
+    planes = slice_planes(mesh) if planes is None else np.asarray(planes, float)
+    uf = _unique_faces(mesh.tets)
+    r0 = mesh.region[uf.t0]
+    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
+    keep = (uf.t1 < 0) | (r0 != r1) | (_plane_index(mesh.points, uf.faces, planes, _tol(mesh)) >= 0)
+    return uf.faces[keep], uf.t0[keep], uf.t1[keep]
+
+
+def _facet_point_mask(mesh: TetMesh, planes: NDArray[np.float64]) -> NDArray[np.bool_]:
+    f, _, _ = constraint_faces(mesh, planes)
+    on = np.zeros(mesh.n_points, bool)
+    on[f.ravel()] = True
+    return on
+
+
+# ---------------------------------------------------------------------------- geometry checks
+def _tri_point_dist2(p: NDArray[np.float64], tri: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Squared distance of points ``(n, 3)`` to their triangles ``(n, 3, 3)`` (Ericson)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp, cp = p - b, p - c
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v, w = vb / denom, vc / denom
+        q = a + ab * v[:, None] + ac * w[:, None]  # interior
+        # Edges and vertices.
+        t_ab = np.clip(d1 / (d1 - d3), 0, 1)
+        t_ac = np.clip(d2 / (d2 - d6), 0, 1)
+        t_bc = np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1)
+    cand = np.stack([q, a + ab * np.nan_to_num(t_ab)[:, None], a + ac * np.nan_to_num(t_ac)[:, None],
+                     b + (c - b) * np.nan_to_num(t_bc)[:, None]], axis=1)
+    inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (denom > 0)
+    d = ((cand - p[:, None]) ** 2).sum(axis=2)
+    d[:, 0] = np.where(inside, d[:, 0], np.inf)
+    return d.min(axis=1)
+
+
+def _dist_to_faces(q: NDArray[np.float64], points: NDArray[np.float64], faces: NDArray[np.int64],
+                   k: int = 24) -> NDArray[np.float64]:
+    """Distance of query points to a triangle set (nearest ``k`` triangles by centroid)."""
+    from scipy.spatial import cKDTree
+
+    if len(q) == 0:
+        return np.zeros(0)
+    tri = points[faces]
+    cen = tri.mean(axis=1)
+    tree = cKDTree(cen)
+    k = min(k, len(faces))
+    _, idx = tree.query(q, k=k)
+    idx = idx.reshape(len(q), k)
+    best = np.full(len(q), np.inf)
+    for j in range(k):
+        best = np.minimum(best, _tri_point_dist2(q, tri[idx[:, j]]))
+    return np.sqrt(best)
+
+
+def _split_facets(mesh: TetMesh, planes: NDArray[np.float64]
+                  ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Kept faces split into boundary/interface faces and interior slice-plane faces."""
+    f, t0, t1 = constraint_faces(mesh, planes)
+    r0 = mesh.region[t0]
+    r1 = np.where(t1 >= 0, mesh.region[np.maximum(t1, 0)], 0)
+    surf = r0 != r1
+    return f[surf], f[~surf]
+
+
+def _dist_to_faces_planar(q: NDArray[np.float64], points: NDArray[np.float64], faces: NDArray[np.int64],
+                          planes: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
+    """Distance of points to a triangle set; exact 2D location for points in a plane."""
+    from matplotlib.tri import Triangulation
+
+    out = np.full(len(q), np.inf)
+    if len(q) == 0 or len(faces) == 0:
+        return out
+    fk = _plane_index(points, faces, planes, tol)
+    qk = _plane_index(q, np.arange(len(q))[:, None].repeat(3, axis=1), planes, tol) \
+        if len(planes) else np.full(len(q), -1)
+    for k in np.unique(qk[qk >= 0]):
+        sel = np.flatnonzero(qk == k)
+        f = faces[fk == k]
+        if len(f) == 0:
+            continue
+        used = np.unique(f)
+        loc = np.full(len(points), -1)
+        loc[used] = np.arange(len(used))
+        lf = loc[f]
+        xy = points[used, :2]
+        pp = xy[lf]
+        cw = np.cross(pp[:, 1] - pp[:, 0], pp[:, 2] - pp[:, 0]) < 0
+        lf[cw] = lf[cw][:, ::-1]
+        try:
+            finder = Triangulation(xy[:, 0], xy[:, 1], lf).get_trifinder()
+            hit = np.asarray(finder(q[sel, 0], q[sel, 1])) >= 0
+        except (ValueError, RuntimeError):
+            hit = np.zeros(len(sel), bool)
+        out[sel[hit]] = np.abs(q[sel[hit], 2] - planes[k])
+    rest = ~np.isfinite(out)
+    if rest.any():
+        out[rest] = _dist_to_faces(q[rest], points, faces, k=64)
+    return out
+
+
+def kept_geometry(old: TetMesh, new: TetMesh, planes: NDArray[np.float64] | None = None, *,
+                  atol: float | None = None) -> dict[str, Any]:
+    """Check that ``new`` keeps the boundary, interfaces and slice faces of ``old``.
+
+    The boundary and interface faces of ``new`` must contain every point of those of
+    ``old`` at the same coordinates, and any other point on them must lie on an old
+    boundary/interface face; points on interior slice-plane faces of ``new`` must lie on
+    the old slice-plane faces (they may slide in the plane: the section stays the same);
+    region volumes and the boundary area must not change.
+
+    Parameters
+    ----------
+    old, new : TetMesh
+    planes : (k,) float, optional
+        Slice heights (default: detected on ``old``).
+    atol : float, optional
+        Distance within which a point lies on an old face (default ``1e-9 ×`` the extent).
+
+    Returns
+    -------
+    dict
+        ``kept`` (bool); ``old_points`` / ``old_points_kept`` (boundary and interface
+        points of ``old`` found again on the boundary/interfaces of ``new``);
+        ``added_points`` (other points on the boundary/interfaces of ``new``);
+        ``max_added_distance`` (largest distance of those from the old boundary/interface
+        faces); ``max_plane_distance`` (largest distance of new slice-plane points from
+        the old slice-plane faces); ``volume_error`` (largest relative change of a region
+        volume); ``boundary_area_error``.
+    """
+    planes = slice_planes(old) if planes is None else np.asarray(planes, float)
+    atol = _tol(old) if atol is None else float(atol)
+    so, io_ = _split_facets(old, planes)
+    sn, in_ = _split_facets(new, planes)
+    po = np.unique(so.ravel())
+    pn = np.unique(sn.ravel())
+    ko = {x.tobytes() for x in old.points[po]}
+    kn = {x.tobytes(): i for i, x in zip(pn, new.points[pn], strict=True)}
+    kept_pts = sum(1 for k in ko if k in kn)
+    added = np.array([i for k, i in kn.items() if k not in ko], np.int64)
+    dist = (_dist_to_faces_planar(new.points[added], old.points, so, planes, atol) if len(added)
+            else np.zeros(0))
+    okeys = {x.tobytes() for x in old.points}
+    pin = np.unique(in_.ravel()) if len(in_) else np.zeros(0, np.int64)
+    moved = np.array([i for i in pin if new.points[i].tobytes() not in okeys], np.int64)
+    pd = (_dist_to_faces_planar(new.points[moved], old.points, np.r_[io_, so], planes, atol)
+          if len(moved) else np.zeros(0))
+    vo, vn = old.region_volumes(), new.region_volumes()
+    verr = max((abs(vn.get(k, 0.0) - v) / max(abs(v), 1e-300) for k, v in vo.items()), default=0.0)
+    ao, an = old.surface().area, new.surface().area
+    out = {
+        "old_points": len(ko), "old_points_kept": kept_pts, "added_points": len(added),
+        "max_added_distance": float(dist.max()) if len(dist) else 0.0,
+        "plane_points_moved_or_added": len(moved),
+        "max_plane_distance": float(pd.max()) if len(pd) else 0.0,
+        "volume_error": float(verr), "boundary_area_error": float(abs(an - ao) / max(ao, 1e-300)),
+    }
+    out["kept"] = bool(kept_pts == len(ko) and out["max_added_distance"] <= atol
+                       and out["max_plane_distance"] <= atol
+                       and verr <= 1e-9 and out["boundary_area_error"] <= 1e-9
+                       and set(vn) == set(vo))
+    return out
+
+
+def geometric_bound(mesh: TetMesh, planes: NDArray[np.float64] | None = None) -> dict[str, float]:
+    """The best shape a tet on each kept facet triangle could have, worst over facets.
+
+    A tet with a facet triangle as a face has radius ratio and dihedral angles bounded by
+    that triangle's shape: the best apex (above the circumcentre) gives the bound
+    computed here. With needle boundary triangles (contours sampled much finer than the
+    slice spacing), no method that keeps the boundary can do better.
+
+    Returns
+    -------
+    dict
+        ``radius_ratio``, ``min_dihedral`` (degrees): the min over facet triangles of the
+        best value reachable on that triangle; ``p1_radius_ratio``: its 1st percentile.
+    """
+    planes = slice_planes(mesh) if planes is None else np.asarray(planes, float)
+    f, _, _ = constraint_faces(mesh, planes)
+    tri = mesh.points[f]
+    if len(tri) == 0:
+        return {"radius_ratio": 1.0, "min_dihedral": 70.53, "p1_radius_ratio": 1.0}
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    nn = np.linalg.norm(n, axis=1)
+    un = n / np.maximum(nn, 1e-300)[:, None]
+    # Circumcentre of the triangle.
+    ab, ac = b - a, c - a
+    cc = a + (np.einsum("ij,ij->i", ac, ac)[:, None] * np.cross(n, ab)
+              + np.einsum("ij,ij->i", ab, ab)[:, None] * np.cross(ac, n)) / (2 * nn ** 2)[:, None]
+    emean = (np.linalg.norm(ab, axis=1) + np.linalg.norm(ac, axis=1)
+             + np.linalg.norm(c - b, axis=1)) / 3
+    best_rr = np.zeros(len(tri))
+    best_dih = np.zeros(len(tri))
+    pts = np.zeros((len(tri) * 4, 3))
+    tets = np.arange(len(tri) * 4).reshape(-1, 4)
+    cen = tri.mean(axis=1)
+    for apex_base in (cc, cen):
+        for hf in (0.2, 0.35, 0.5, 0.7, 0.82, 1.0, 1.3, 1.7):
+            apex = apex_base - un * (hf * emean)[:, None]  # inward side is irrelevant here
+            pts[0::4], pts[1::4], pts[2::4], pts[3::4] = a, c, b, apex
+            q = tet_quality_arrays(pts, tets)
+            best_rr = np.maximum(best_rr, q["radius_ratio"])
+            best_dih = np.maximum(best_dih, q["min_dihedral"])
+    wedge = _wedge_angles(mesh, planes)
+    return {"radius_ratio": float(best_rr.min()), "min_dihedral": float(best_dih.min()),
+            "p1_radius_ratio": float(np.percentile(best_rr, 1)),
+            "min_wedge": float(wedge.min()) if len(wedge) else 180.0,
+            "wedges_below_10": int((wedge < 10).sum()), "wedges_below_25": int((wedge < 25).sum()),
+            "n_wedges": int(len(wedge))}
+
+
+def _wedge_angles(mesh: TetMesh, planes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Interior angle (degrees) at every edge where two kept facets of one cell meet.
+
+    A tet at such an edge has its dihedral angle there at most this angle, so sharp
+    wedges of the kept geometry (a surface meeting a slice plane at a small angle)
+    bound the reachable quality whatever the mesher.
+    """
+    uf = _unique_faces(mesh.tets)
+    r0 = mesh.region[uf.t0]
+    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
+    keep = (uf.t1 < 0) | (r0 != r1) | (_plane_index(mesh.points, uf.faces, planes, _tol(mesh)) >= 0)
+    _, cell = _cells(mesh, uf, keep)
+    f = uf.faces[keep]
+    t0, t1 = uf.t0[keep], uf.t1[keep]
+    # One record per (face, side): the face oriented outward of that side's cell.
+    recs_f = np.r_[f, f[t1 >= 0][:, ::-1]]
+    recs_c = np.r_[cell[t0], cell[t1[t1 >= 0]]]
+    n = mesh.n_points
+    P = mesh.points
+    rows = []
+    for j in range(3):
+        u, v, w = recs_f[:, j], recs_f[:, (j + 1) % 3], recs_f[:, (j + 2) % 3]
+        rows.append((np.minimum(u, v) * n + np.maximum(u, v), u, v, w, np.arange(len(recs_f))))
+    key = np.concatenate([r[0] for r in rows])
+    U = np.concatenate([r[1] for r in rows])
+    V = np.concatenate([r[2] for r in rows])
+    W = np.concatenate([r[3] for r in rows])
+    R = np.concatenate([r[4] for r in rows])
+    C = recs_c[R]
+    order = np.lexsort((C, key))
+    key, U, V, W, R, C = key[order], U[order], V[order], W[order], R[order], C[order]
+    same = (key[1:] == key[:-1]) & (C[1:] == C[:-1])
+    starts = np.flatnonzero(same)
+    # Only pairs (exactly two records of one cell at an edge).
+    cnt_ok = np.ones(len(starts), bool)
+    cnt_ok &= ~np.isin(starts - 1, starts)
+    cnt_ok &= ~np.isin(starts + 1, starts)
+    i, k = starts[cnt_ok], starts[cnt_ok] + 1
+    if len(i) == 0:
+        return np.zeros(0)
+    e = P[V[i]] - P[U[i]]
+    e /= np.linalg.norm(e, axis=1)[:, None]
+
+    def perp(idx: NDArray[np.int64]) -> NDArray[np.float64]:
+        d = P[W[idx]] - P[U[idx]]
+        d -= np.einsum("ij,ij->i", d, e)[:, None] * e
+        return d / np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+
+    d1, d2 = perp(i), perp(k)
+    fa = recs_f[R[i]]
+    n1 = np.cross(P[fa[:, 1]] - P[fa[:, 0]], P[fa[:, 2]] - P[fa[:, 0]])
+    phi = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", d1, d2), -1, 1)))
+    inward = np.einsum("ij,ij->i", d2, n1) < 0
+    return np.where(inward | (phi > 179.999), phi, 360.0 - phi)
+
+
+# ---------------------------------------------------------------------------- step 1: planes
+def _cells(mesh: TetMesh, faces: _Faces, keep: NDArray[np.bool_]) -> tuple[int, NDArray[np.int64]]:
+    """Connected components of tets through faces that are not kept."""
+    free = ~keep & (faces.t1 >= 0)
+    a, b = faces.t0[free], faces.t1[free]
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(mesh.n_tets, mesh.n_tets))
+    return connected_components(g, directed=False)
+
+
+def _refine_plane(xy: NDArray[np.float64], tri: NDArray[np.int64], seg: NDArray[np.int64],
+                  max_area: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+                  min_angle: float) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+    """Re-triangulate a planar facet set; returns new xy, triangles and the old triangle
+    each new one lies in (``-1``: outside, dropped by the caller)."""
+    import triangle
+    from matplotlib.tri import Triangulation
+
+    amax0 = float(np.min(max_area(xy)))
+    data = {"vertices": xy, "segments": seg}
+    out = triangle.triangulate(data, f"pYQq{min_angle:g}a{amax0:.17g}")
+    # Graded: refine where the wanted area is smaller (a few passes).
+    for _ in range(6):
+        v, t = out["vertices"], out["triangles"]
+        c = v[t].mean(axis=1)
+        want = max_area(c)
+        p = v[t]
+        area = 0.5 * np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+        if (area <= 1.5 * want).all() or np.allclose(want, amax0):
+            break
+        out = triangle.triangulate({"vertices": v, "triangles": t, "segments": out.get("segments", seg),
+                                    "triangle_max_area": want}, f"rpYQq{min_angle:g}a")
+    v, t = out["vertices"], out["triangles"]
+    if len(v) < len(xy) or not np.array_equal(v[:len(xy)], xy):
+        raise MeshingError("plane refinement lost or moved an input vertex")
+    finder = Triangulation(xy[:, 0], xy[:, 1], tri).get_trifinder()
+    c = v[t].mean(axis=1)
+    where = np.asarray(finder(c[:, 0], c[:, 1]), np.int64)
+    return v, t, where
+
+
+def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField | None,
+                    plane_factor: float, min_angle: float = 28.0):
+    """Step 1: the kept facets with the slice planes re-triangulated.
+
+    Returns points (old + new), facet faces, and per face the cells on both sides.
+    """
+    uf = _unique_faces(mesh.tets)
+    r0 = mesh.region[uf.t0]
+    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
+    pk = _plane_index(mesh.points, uf.faces, planes, _tol(mesh))
+    keep = (uf.t1 < 0) | (r0 != r1) | (pk >= 0)
+    ncell, cell = _cells(mesh, uf, keep)
+    c0 = cell[uf.t0]
+    c1 = np.where(uf.t1 >= 0, cell[np.maximum(uf.t1, 0)], -1)
+    pair = np.sort(np.c_[c0, c1], axis=1)
+
+    n = mesh.n_points
+    ek = lambda e: np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])  # noqa: E731
+    other = keep & (pk < 0)
+    of = uf.faces[other]
+    other_edges = np.unique(ek(np.r_[of[:, [0, 1]], of[:, [1, 2]], of[:, [2, 0]]])) if len(of) else np.zeros(0, np.int64)
+
+    points = [mesh.points]
+    n_new = n
+    out_faces = [of]
+    out_pairs = [pair[other]]
+    dz = np.diff(planes)
+    for k in np.unique(pk[pk >= 0]):
+        sel = np.flatnonzero(pk == k)
+        f = uf.faces[sel]
+        used = np.unique(f)
+        loc = np.full(n, -1)
+        loc[used] = np.arange(len(used))
+        lf = loc[f]
+        xy = mesh.points[used, :2]
+        z0 = float(planes[k])
+        # Orient CCW in xy for matplotlib.
+        p = xy[lf]
+        cw = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) < 0
+        lf[cw] = lf[cw][:, ::-1]
+        # Segments: facet-set boundary edges, edges between faces of different cell pairs,
+        # and edges shared with any other kept facet.
+        e = np.r_[f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]
+        owner = np.tile(np.arange(len(f)), 3)
+        key = ek(e)
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        uk, st, cnt = np.unique(ks, return_index=True, return_counts=True)
+        fp = pair[sel]
+        first_face = owner[order[st]]
+        second_face = np.where(cnt >= 2, owner[order[np.minimum(st + 1, len(order) - 1)]], first_face)
+        differ = (fp[first_face] != fp[second_face]).any(axis=1)
+        is_seg = (cnt == 1) | differ | np.isin(uk, other_edges)
+        se = np.c_[uk[is_seg] // n, uk[is_seg] % n]
+        seg = loc[se]
+        thick = [dz[i] for i in (k - 1, k) if 0 <= i < len(dz)]
+        h_plane = plane_factor * (min(thick) if thick else float(np.ptp(xy, axis=0).max()))
+        area_of = lambda h: np.sqrt(3.0) / 4.0 * h * h  # noqa: E731
+
+        def max_area(c2, z0=z0, h_plane=h_plane):
+            h = np.full(len(c2), h_plane)
+            if size is not None:
+                h = np.minimum(h, size(np.c_[c2, np.full(len(c2), z0)]))
+            return area_of(h)
+
+        v, t, where = _refine_plane(xy, lf, seg, max_area, min_angle)
+        inside = where >= 0
+        t, where = t[inside], where[inside]
+        new_xy = v[len(xy):]
+        gid = np.r_[used, n_new + np.arange(len(new_xy))]
+        n_new += len(new_xy)
+        points.append(np.c_[new_xy, np.full(len(new_xy), z0)])
+        out_faces.append(gid[t])
+        out_pairs.append(fp[where])
+    P = np.concatenate(points)
+    F = np.concatenate(out_faces).astype(np.int64)
+    pairs = np.concatenate(out_pairs)
+    return P, F, pairs, ncell, cell
+
+
+# ---------------------------------------------------------------------------- step 2: volume
+def _cell_seeds(mesh: TetMesh, cell: NDArray[np.int64], ncell: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """An interior point (the incentre of the best-shaped tet) and the region of each cell."""
+    rr = tet_quality(mesh)["radius_ratio"]
+    order = np.lexsort((-rr, cell))
+    _, first = np.unique(cell[order], return_index=True)
+    best = order[first]
+    p = mesh.points[mesh.tets[best]]
+    fa = np.linalg.norm(np.cross(p[:, TET_FACES[:, 1]] - p[:, TET_FACES[:, 0]],
+                                 p[:, TET_FACES[:, 2]] - p[:, TET_FACES[:, 0]]), axis=2)
+    inc = (fa[:, :, None] * p).sum(axis=1) / fa.sum(axis=1)[:, None]
+    return inc, mesh.region[best]
+
+
+def _orient(points: NDArray[np.float64], tets: NDArray[np.int64]) -> NDArray[np.int64]:
+    tets = np.asarray(tets, np.int64).copy()
+    neg = tet_volumes(points, tets) < 0
+    tets[neg] = tets[neg][:, [0, 2, 1, 3]]
+    return tets
+
+
+def _mesh_tetgen(P, F, pairs, seeds, cell_region, cell_maxvol, radius_edge, min_dihedral):
+    import tetgen
+
+    used = np.unique(F)
+    remap = np.full(len(P), -1)
+    remap[used] = np.arange(len(used))
+    tg = tetgen.TetGen(P[used], remap[F].astype(np.int32))
+    for c, s in enumerate(seeds):
+        tg.add_region(int(c + 1), [float(x) for x in s], float(cell_maxvol[c]) if cell_maxvol is not None else 0.0)
+    sw = f"pYq{radius_edge:g}/{min_dihedral:g}AQ" + ("a" if cell_maxvol is not None else "")
+    out = tg.tetrahedralize(switches=sw)
+    nodes, elem, attr = out[0], out[1], out[2]
+    attr = np.asarray(attr).reshape(-1).astype(np.int64)
+    if not np.array_equal(nodes[:len(used)], P[used]):
+        raise MeshingError("TetGen moved an input point")
+    keep = attr > 0
+    gid = np.r_[used, len(P) + np.arange(len(nodes) - len(used))]
+    allp = np.r_[P, nodes[len(used):]]
+    tets = gid[np.asarray(elem, np.int64)[keep]]
+    return allp, tets, cell_region[attr[keep] - 1]
+
+
+def _mesh_gmsh(P, F, pairs, ncell, cell_region, size, algorithm=1):
+    import gmsh
+
+    used_cells = np.unique(pairs[pairs >= 0])
+    sp, sinv = np.unique(pairs, axis=0, return_inverse=True)
+    sinv = sinv.reshape(-1)
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("improve")
+        added = np.zeros(len(P), bool)
+        for s in range(len(sp)):
+            gmsh.model.addDiscreteEntity(2, s + 1)
+            ff = F[sinv == s]
+            nodes = np.unique(ff)
+            new = nodes[~added[nodes]]
+            added[new] = True
+            if len(new):
+                gmsh.model.mesh.addNodes(2, s + 1, (new + 1).tolist(), P[new].ravel().tolist())
+            gmsh.model.mesh.addElementsByType(s + 1, 2, [], (ff + 1).ravel().tolist())
+        vols = []
+        for c in used_cells:
+            surfs = (np.flatnonzero((sp == c).any(axis=1)) + 1).tolist()
+            sl = gmsh.model.geo.addSurfaceLoop(surfs)
+            vols.append((int(c), gmsh.model.geo.addVolume([sl])))
+        gmsh.model.geo.synchronize()
+        gmsh.option.setNumber("Mesh.Algorithm3D", algorithm)
+        gmsh.option.setNumber("Mesh.OptimizeThreshold", 0.6)
+        gmsh.option.setNumber("Mesh.Optimize", 1)
+        gmsh.option.setNumber("Mesh.OptimizeNetgen", 1)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
+        if size is not None:
+            gmsh.model.mesh.setSizeCallback(
+                lambda dim, tag, x, y, z, lc: float(min(lc, size(np.array([[x, y, z]]))[0])))
+        gmsh.model.mesh.generate(3)
+        nt, xyz, _ = gmsh.model.mesh.getNodes()
+        nt = nt.astype(np.int64)
+        xyz = xyz.reshape(-1, 3)
+        # Match the facet points by exact coordinates (gmsh may renumber nodes).
+        lookup = {P[i].tobytes(): i for i in np.flatnonzero(added)}
+        idx = np.array([lookup.get(x.tobytes(), -1) for x in xyz], np.int64)
+        if (idx >= 0).sum() != int(added.sum()):
+            raise MeshingError("gmsh moved or dropped a facet point")
+        extra = idx < 0
+        idx[extra] = len(P) + np.arange(int(extra.sum()))
+        allp = np.r_[P, xyz[extra]]
+        tag2idx = np.full(int(nt.max()) + 1, -1)
+        tag2idx[nt] = idx
+        tets, region = [], []
+        for c, v in vols:
+            _, en = gmsh.model.mesh.getElementsByType(4, v)
+            t = tag2idx[en.reshape(-1, 4).astype(np.int64)]
+            tets.append(t)
+            region.append(np.full(len(t), cell_region[c]))
+    finally:
+        gmsh.finalize()
+    return allp, np.concatenate(tets), np.concatenate(region)
+
+
+def _compact(points, tets, region, names) -> TetMesh:
+    tets = _orient(points, tets)
+    used = np.unique(tets)
+    remap = np.full(len(points), -1)
+    remap[used] = np.arange(len(used))
+    return TetMesh(points[used], remap[tets], region, names)
+
+
+# ---------------------------------------------------------------------------- step 3: smoothing
+def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
+                    planar: NDArray[np.bool_] | None = None) -> TetMesh:
+    """Move interior vertices where the worst dihedral angle of their star improves.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    fixed : (n_points,) bool
+        Points that must not move (every point on a kept facet).
+    sweeps : int, default: 4
+    planar : (n_points,) bool, optional
+        Points (not fixed) that may move only in their ``z`` plane: points added inside
+        a slice-plane facet, away from its edges. All tets around them stay positive,
+        so their in-plane faces keep covering the same polygon.
+
+    Returns
+    -------
+    TetMesh
+        Same connectivity; only points with ``fixed == False`` moved, every tet positive.
+    """
+    pts = mesh.points.copy()
+    tets = mesh.tets
+    n = mesh.n_points
+    free = ~fixed
+    if not free.any():
+        return mesh
+    # Vertex → tets incidence.
+    vt = np.repeat(np.arange(len(tets)), 4)
+    vv = tets.ravel()
+    order = np.argsort(vv, kind="stable")
+    vv_s, vt_s = vv[order], vt[order]
+    # Greedy colouring of free vertices on the edge graph (independent sets move together).
+    e = tets[:, _EDGES].reshape(-1, 2)
+    adj = coo_matrix((np.ones(len(e) * 2), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                     shape=(n, n)).tocsr()
+    colour = np.full(n, -1)
+    for v in np.flatnonzero(free)[np.argsort(-np.diff(adj.indptr)[free], kind="stable")]:
+        nb = adj.indices[adj.indptr[v]:adj.indptr[v + 1]]
+        taken = set(colour[nb][colour[nb] >= 0].tolist())
+        c = 0
+        while c in taken:
+            c += 1
+        colour[v] = c
+    for _ in range(sweeps):
+        moved_any = False
+        for c in range(colour.max() + 1):
+            vs = np.flatnonzero(colour == c)
+            if len(vs) == 0:
+                continue
+            inc = np.isin(vv_s, vs)
+            tv, tt = vv_s[inc], vt_s[inc]
+            q_old = tet_quality_arrays(pts, tets[tt])["min_dihedral"]
+            worst_old = np.full(n, np.inf)
+            np.minimum.at(worst_old, tv, q_old)
+            # Candidates: mean of the ideal apex positions over the star, and the centroid
+            # of the neighbours.
+            T = tets[tt]
+            loc = (T == tv[:, None]).argmax(axis=1)
+            opp = TET_FACES[loc]  # outward face opposite the vertex
+            fpts = pts[np.take_along_axis(T, opp, axis=1)]
+            nrm = np.cross(fpts[:, 1] - fpts[:, 0], fpts[:, 2] - fpts[:, 0])
+            area2 = np.linalg.norm(nrm, axis=1)
+            el = (np.linalg.norm(fpts[:, 1] - fpts[:, 0], axis=1) + np.linalg.norm(fpts[:, 2] - fpts[:, 1], axis=1)
+                  + np.linalg.norm(fpts[:, 0] - fpts[:, 2], axis=1)) / 3
+            ideal = fpts.mean(axis=1) - nrm / np.maximum(area2, 1e-300)[:, None] * (np.sqrt(2 / 3) * el)[:, None]
+            w = 1.0 / np.maximum(q_old, 1e-3) ** 2
+            acc = np.zeros((n, 3))
+            wsum = np.zeros(n)
+            np.add.at(acc, tv, ideal * w[:, None])
+            np.add.at(wsum, tv, w)
+            cand_a = acc[vs] / wsum[vs][:, None]
+            if planar is not None:
+                cand_a[:, 2] = np.where(planar[vs], pts[vs, 2], cand_a[:, 2])
+            best_pos = pts[vs].copy()
+            best_q = worst_old[vs]
+            for alpha in (1.0, 0.5, 0.25):
+                trial = pts.copy()
+                trial[vs] = pts[vs] + alpha * (cand_a - pts[vs])
+                q_new = tet_quality_arrays(trial, tets[tt])
+                ok_t = q_new["volume"] > 0
+                worst_new = np.full(n, np.inf)
+                np.minimum.at(worst_new, tv, np.where(ok_t, q_new["min_dihedral"], -1.0))
+                better = worst_new[vs] > best_q + 1e-9
+                best_pos[better] = trial[vs][better]
+                best_q[better] = worst_new[vs][better]
+            changed = (best_pos != pts[vs]).any(axis=1)
+            if changed.any():
+                moved_any = True
+                pts[vs] = best_pos
+        if not moved_any:
+            break
+    return TetMesh(pts, tets, mesh.region, mesh.region_names, mesh.point_data, mesh.cell_data)
+
+
+def _movable(old: TetMesh, new: TetMesh, planes: NDArray[np.float64]
+             ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which points of ``new`` may move: ``fixed`` (points on non-plane facets, on the
+    edges where plane facets meet other facets or change region pair, and original points
+    of cap faces) and ``planar`` (the other slice-plane points: they slide in the plane)."""
+    f, t0, t1 = constraint_faces(new, planes)
+    on_facet = np.zeros(new.n_points, bool)
+    on_facet[f.ravel()] = True
+    pk = _plane_index(new.points, f, planes, _tol(new))
+    fixed = np.zeros(new.n_points, bool)
+    fixed[f[pk < 0].ravel()] = True
+    # Edges of plane faces that are segments (shared with non-plane facets, or between
+    # plane faces of different region pairs) pin their endpoints.
+    fp = f[pk >= 0]
+    r0 = new.region[t0[pk >= 0]]
+    r1 = np.where(t1[pk >= 0] >= 0, new.region[np.maximum(t1[pk >= 0], 0)], 0)
+    cls = np.sort(np.c_[r0, r1], axis=1) @ np.array([1 << 20, 1])
+    n = new.n_points
+    e = np.r_[fp[:, [0, 1]], fp[:, [1, 2]], fp[:, [2, 0]]]
+    key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+    c3 = np.tile(cls, 3)
+    order = np.lexsort((c3, key))
+    ks, cs = key[order], c3[order]
+    uk, st, cnt = np.unique(ks, return_index=True, return_counts=True)
+    mixed = np.zeros(len(uk), bool)
+    mixed |= cnt == 1
+    last = st + cnt - 1
+    mixed |= cs[st] != cs[last]
+    bad_e = uk[mixed]
+    fixed[bad_e // n] = True
+    fixed[bad_e % n] = True
+    # Original points of boundary or interface faces (caps) never move; original points
+    # inside a slice plane, within one region, may slide in the plane.
+    okeys = {x.tobytes() for x in old.points}
+    orig = np.array([x.tobytes() in okeys for x in new.points])
+    outer = np.zeros(new.n_points, bool)
+    outer[fp[(r0 != r1)].ravel()] = True
+    fixed |= orig & outer
+    planar = on_facet & ~fixed
+    return fixed, planar
+
+
+# ---------------------------------------------------------------------------- tolerance
+def simplify_stack(stack: Any, tolerance: float, *, min_points: int = 8) -> tuple[Any, float]:
+    """Contours simplified within ``tolerance`` (Douglas–Peucker), towards fewer, longer
+    edges; the achieved largest deviation is measured.
+
+    Parameters
+    ----------
+    stack : ContourStack
+    tolerance : float
+        The largest distance any contour may move.
+    min_points : int, default: 8
+
+    Returns
+    -------
+    (ContourStack, float)
+        The new stack and the largest Hausdorff distance between an old and a new
+        contour (``<= tolerance``).
+    """
+    import shapely
+
+    from slicefem.contours import ContourStack
+
+    if not tolerance > 0:
+        raise InputError(f"tolerance must be positive; got {tolerance}")
+    t = float(tolerance)
+    for _ in range(6):
+        contours, dev = [], 0.0
+        for s in stack.slices:
+            loops = []
+            for loop in s.loops:
+                ring = shapely.LinearRing(loop)
+                simp = shapely.simplify(ring, t, preserve_topology=True)
+                xy = np.asarray(simp.coords)[:-1]
+                if len(xy) < min_points:
+                    xy = loop[np.linspace(0, len(loop), min(min_points, len(loop)),
+                                          endpoint=False).astype(int)]
+                dev = max(dev, float(shapely.hausdorff_distance(shapely.LinearRing(xy), ring,
+                                                               densify=0.05)))
+                loops.append(xy)
+            contours.append(loops)
+        try:
+            new = ContourStack.from_arrays(stack.z, contours, _loop_labels(stack),
+                                           units=stack.units, label_order=list(stack.labels),
+                                           source=f"{stack.source} simplified {t:g}" if getattr(stack, "source", None) else None)
+        except ValueError:
+            t /= 2
+            continue
+        if dev <= tolerance * (1 + 1e-9):
+            return new, dev
+        t /= 2
+    return stack, 0.0
+
+
+def _loop_labels(stack: Any) -> list[list[str]]:
+    """The label of each loop as :meth:`ContourStack.from_arrays` takes it."""
+    out = []
+    for s in stack.slices:
+        out.append([str(x) for x in s.labels])
+    return out
+
+
+# ---------------------------------------------------------------------------- driver
+def _step_stats(m: TetMesh) -> dict[str, float]:
+    q = tet_quality(m)
+    return {"n_tets": int(m.n_tets), "min_dihedral": float(q["min_dihedral"].min()),
+            "p1_dihedral": float(np.percentile(q["min_dihedral"], 1)),
+            "min_radius_ratio": float(q["radius_ratio"].min())}
+
+
+def improve(
+    mesh: TetMesh,
+    stack: Any = None,
+    *,
+    min_dihedral: float = 12.0,
+    tolerance: float | None = None,
+    size: float | str | SizeField | None = None,
+    max_steps: int = 4,
+    mesher: str = "auto",
+    radius_edge: float = 1.3,
+    plane_factor: float = 1.3,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[TetMesh, ImproveReport]:
+    """Raise element quality without moving the geometry.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        A slice-exact mesh (e.g. ``reconstruct(stack).mesh``).
+    stack : ContourStack, optional
+        The input it represents: gives the slice heights, and every result is checked
+        with :func:`slicefem.meshing.verify.verify` against it (a result that fails is
+        refused).
+    min_dihedral : float, default: 12
+        The dihedral angle (degrees) the meshers aim at.
+    tolerance : float, optional
+        Allow the contours to move by up to this distance: they are simplified
+        (:func:`simplify_stack`), reconstructed, then improved with that geometry kept.
+        Needs ``stack``. The achieved deviation is in the report.
+    size : float, str or SizeField, optional
+        Wanted edge length (see :func:`slicefem.meshing.sizing.parse_size`).
+    max_steps : int, default: 4
+        Smoothing sweeps of the last step (0: none).
+    mesher : {"auto", "gmsh", "hxt", "tetgen"}, default: "auto"
+        The volume mesher of step 2 on the fixed facets: Gmsh Delaunay with the Netgen
+        optimiser, Gmsh HXT, or TetGen ``-pYq``. ``"auto"`` tries Gmsh, then HXT while
+        the target is not reached, then TetGen if both failed, and keeps the best.
+    radius_edge : float, default: 1.3
+        TetGen's radius–edge bound.
+    plane_factor : float, default: 1.3
+        In-plane edge length as a multiple of the local slab thickness (about √2: the
+        edge of a regular tet whose opposite edges lie in the two planes).
+    progress : callable, optional
+        Called with the name of each step as it starts.
+
+    Returns
+    -------
+    (TetMesh, ImproveReport)
+        The input itself when no step could be accepted.
+
+    Raises
+    ------
+    InputError
+        If ``tolerance`` is given without ``stack``, or ``mesher`` is unknown.
+    """
+    t_start = time.perf_counter()
+    if mesher not in ("auto", "gmsh", "hxt", "tetgen"):
+        raise InputError(f"mesher must be 'auto', 'gmsh', 'hxt' or 'tetgen'; got {mesher!r}")
+    names = {v: k for k, v in mesh.region_names.items()}
+    size = parse_size(size, names)
+    deviation = None
+    before = quality_summary(mesh)
+    original = mesh
+    if tolerance is not None:
+        if stack is None:
+            raise InputError("a tolerance needs the contour stack (--contours)")
+        from slicefem.meshing.reconstruct import reconstruct
+
+        stack, deviation = simplify_stack(stack, tolerance)
+        if progress:
+            progress("reconstruct")
+        mesh = reconstruct(stack).mesh
+    planes = slice_planes(mesh, stack)
+    steps: list[dict[str, Any]] = []
+
+    def check(m: TetMesh) -> tuple[bool, str, Any]:
+        if m.n_tets == 0:
+            return False, "empty", None
+        if (m.volumes <= 0).any():
+            return False, f"{int((m.volumes <= 0).sum())} tets not positive", None
+        g = kept_geometry(mesh, m, planes)
+        if not g["kept"]:
+            return False, f"geometry not kept: {g}", g
+        if stack is not None:
+            from slicefem.meshing.verify import verify
+
+            rep = verify(m, stack)
+            if not rep.passed:
+                return False, f"verify failed: {', '.join(rep.failed)}", g
+        return True, "ok", g
+
+    in_stats = _step_stats(mesh)
+    p1_target = 25.0
+
+    def score(st: dict) -> float:
+        return min(st["min_dihedral"] / max(min_dihedral, 1e-9), st["p1_dihedral"] / p1_target)
+
+    def attempt(name: str, fn: Callable[[], TetMesh]) -> TetMesh | None:
+        if progress:
+            progress(name)
+        t0 = time.perf_counter()
+        try:
+            cand = fn()
+            ok, why, _ = check(cand)
+        except (MeshingError, RuntimeError, ValueError) as err:
+            cand, ok, why = None, False, f"{type(err).__name__}: {err}"
+        entry: dict[str, Any] = {"name": name, "time_s": time.perf_counter() - t0,
+                                 "accepted": False, "reason": why[:300]}
+        if ok:
+            entry.update(_step_stats(cand))
+        log.info("improve step %s: %s", name, entry)
+        steps.append(entry)
+        return cand if ok else None
+
+    candidates: list[tuple[TetMesh, dict[str, Any]]] = []
+    P = F = pairs = None
+    try:
+        P, F, pairs, ncell, cell = _refined_facets(mesh, planes, size, plane_factor)
+        seeds, seed_region = _cell_seeds(mesh, cell, ncell)
+    except (MeshingError, RuntimeError, ValueError) as err:
+        steps.append({"name": "planes", "accepted": False, "reason": str(err)[:300], "time_s": 0.0})
+
+    def polish(m: TetMesh, name: str) -> None:
+        """Smooth a candidate; keep the better of the two."""
+        candidates.append((m, steps[-1]))
+        if max_steps > 0:
+            fixed, planar = _movable(mesh, m, planes)
+            sm = attempt(name + "+smooth", lambda: smooth_interior(m, fixed, sweeps=max_steps,
+                                                                   planar=planar))
+            if sm is not None:
+                candidates.append((sm, steps[-1]))
+
+    if P is not None:
+        maxvol = None
+        if size is not None:
+            cen = mesh.points[mesh.tets].mean(axis=1)
+            hc = size(cen, mesh.region)
+            hmin = np.full(ncell, np.inf)
+            np.minimum.at(hmin, cell, hc)
+            maxvol = np.where(np.isfinite(hmin), hmin ** 3 / (6 * np.sqrt(2)), 0.0)
+        order = ["gmsh", "tetgen"] if mesher == "auto" else [mesher]
+        for which in order:
+            if mesher == "auto" and which == "tetgen" and candidates:
+                continue  # TetGen -Y leaves slivers in thin slabs: a fallback only
+            if which == "tetgen":
+                m2 = attempt("tetgen", lambda: _compact(*_mesh_tetgen(
+                    P, F, pairs, seeds, seed_region, maxvol, radius_edge, min_dihedral),
+                    mesh.region_names))
+            else:
+                alg = 1 if which == "gmsh" else 10
+                m2 = attempt(which, lambda alg=alg: _compact(*_mesh_gmsh(
+                    P, F, pairs, ncell, seed_region, size, alg), mesh.region_names))
+            if m2 is not None:
+                polish(m2, which)
+    if max_steps > 0 and not candidates:
+        fixed, planar = _movable(mesh, mesh, planes)
+        sm = attempt("smooth", lambda: smooth_interior(mesh, fixed, sweeps=max_steps, planar=planar))
+        if sm is not None:
+            candidates.append((sm, steps[-1]))
+
+    # Keep the best candidate, and only if it is better than the input and its worst
+    # tet is no worse than the input's.
+    current = mesh
+    best_score = score(in_stats)
+    best_entry = None
+    for cand, entry in candidates:
+        if entry["min_dihedral"] >= in_stats["min_dihedral"] - 1e-9 and score(entry) > best_score + 1e-12:
+            current, best_score, best_entry = cand, score(entry), entry
+    for _, entry in candidates:
+        if entry is best_entry:
+            entry.update(accepted=True, reason="best")
+        elif entry["reason"] == "ok":
+            entry["reason"] = "not the best" if best_entry is not None else "not better than the input"
+
+    ok, why, g = check(current)
+    verification = None
+    if stack is not None:
+        from slicefem.meshing.verify import verify
+
+        verification = verify(current, stack).to_dict()
+    after = quality_summary(current)
+    report = ImproveReport(
+        before=before, after=after, steps=steps, geometry=g or {}, bound=geometric_bound(current, planes),
+        verification=verification, deviation=deviation,
+        targets={"min_dihedral": min_dihedral, "p1_dihedral": 25.0,
+                 "reached": bool(after["min_dihedral"]["min"] >= min_dihedral
+                                 and after["min_dihedral"]["p1"] >= 25.0)},
+        time_s=time.perf_counter() - t_start)
+    if current is mesh and tolerance is None:
+        return original, report
+    return current, report
