@@ -21,11 +21,14 @@ from slicefem.meshing._classify import CONTOUR
 __all__ = ["Rings", "repair_rings"]
 
 # Cross edges (slots) per kind, and the two other slots of each.
-_CROSS = {
+CROSS = {
     3: [(0, 3, 1, 2), (1, 3, 0, 2), (2, 3, 0, 1)],
     2: [(0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2)],
     1: [(0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2)],
 }
+# In-plane edges of slice k (lower side) and of slice k+1 (upper side).
+LOWER_EDGES = {3: [(0, 1, 2, 3), (0, 2, 1, 3), (1, 2, 0, 3)], 2: [(0, 1, 2, 3)]}
+UPPER_EDGES = {1: [(1, 2, 0, 3), (1, 3, 0, 2), (2, 3, 0, 1)], 2: [(2, 3, 0, 1)]}
 
 
 def _perm_parity(p: NDArray[np.int64]) -> NDArray[np.bool_]:
@@ -48,9 +51,10 @@ class Rings:
         True where ``v`` is an odd permutation of the positive parent.
     """
 
-    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], odd: NDArray[np.bool_]):
-        par, ea, eb, ec, ed = [], [], [], [], []
-        for typ, slots in _CROSS.items():
+    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], odd: NDArray[np.bool_],
+                 table: dict | None = None):
+        par, ea, eb, ec, ed = ([np.empty(0, np.int64)] for _ in range(5))
+        for typ, slots in (CROSS if table is None else table).items():
             i = np.flatnonzero(kind == typ)
             for sa, sb, sc, sd in slots:
                 perm = np.broadcast_to(np.array([sa, sb, sc, sd]), (len(i), 4))
@@ -79,41 +83,46 @@ class Rings:
         closed = np.ones(len(self.edge_keys), bool)
         np.logical_and.at(closed, self.edge, hit)
         self.closed = closed
+        has_pred = np.zeros(len(self.parent), bool)
+        has_pred[self.succ[self.succ >= 0]] = True
+        self.has_pred = has_pred
         self.n = n
 
     def runs(self, kept: NDArray[np.bool_]) -> NDArray[np.int64]:
-        """Number of runs of kept parents around each cross edge (closed rings only;
-        0 for open ones)."""
+        """Number of runs of kept parents around each edge (a ring or an open fan)."""
         k = kept[self.parent]
         ks = np.where(self.succ >= 0, kept[self.parent[np.maximum(self.succ, 0)]], False)
         ends = k & ~ks
-        out = np.bincount(self.edge, weights=ends, minlength=len(self.edge_keys)).astype(np.int64)
-        out[~self.closed] = 0
-        return out
+        return np.bincount(self.edge, weights=ends, minlength=len(self.edge_keys)).astype(np.int64)
 
-    def cycle(self, e: int) -> list[int]:
-        """Parents around cross edge ``e`` in cyclic order."""
-        start = int(np.flatnonzero(self.edge == e)[0])
+    def cycle(self, e: int) -> tuple[list[int], bool]:
+        """Parents around edge ``e`` in order, and whether they close a ring."""
+        inc = np.flatnonzero(self.edge == e)
+        heads = inc[~self.has_pred[inc]]
+        start = int(heads[0]) if len(heads) else int(inc[0])
         out, i = [], start
         while True:
             out.append(int(self.parent[i]))
             i = int(self.succ[i])
             if i < 0 or i == start or len(out) > 10_000:
                 break
-        return out
+        return out, bool(self.closed[e])
 
 
-def _fix(cycle: list[int], kept: NDArray[np.bool_], free: NDArray[np.bool_],
+def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[np.bool_],
          addable: NDArray[np.bool_]) -> tuple[list[int], list[int]]:
-    """Pieces to add and to drop so that the ring has a single run."""
+    """Pieces to add and to drop so that the ring (or open fan) has a single run."""
     k = np.array([kept[p] for p in cycle])
     n = len(k)
     if k.all() or not k.any():
         return [], []
-    # rotate so that the cycle starts at the beginning of a kept run
-    start = int(np.flatnonzero(k & ~np.roll(k, 1))[0])
-    order = [cycle[(start + i) % n] for i in range(n)]
-    kk = np.roll(k, -start)
+    if closed:
+        # rotate so that the cycle starts at the beginning of a kept run
+        start = int(np.flatnonzero(k & ~np.roll(k, 1))[0])
+        order = [cycle[(start + i) % n] for i in range(n)]
+        kk = np.roll(k, -start)
+    else:
+        order, kk = list(cycle), k
     # split into alternating runs: kept, gap, kept, gap, ...
     runs = []
     i = 0
@@ -123,11 +132,16 @@ def _fix(cycle: list[int], kept: NDArray[np.bool_], free: NDArray[np.bool_],
             j += 1
         runs.append((bool(kk[i]), order[i:j]))
         i = j
+    if not closed:  # gaps at the ends of an open fan need no filling
+        while runs and not runs[0][0]:
+            runs.pop(0)
+        while runs and not runs[-1][0]:
+            runs.pop()
     gaps = [r for flag, r in runs if not flag]
     kept_runs = [r for flag, r in runs if flag]
     fillable = [g for g in gaps if all(free[p] and addable[p] for p in g)]
     droppable = [r for r in kept_runs if all(free[p] for p in r)]
-    need = len(gaps) - 1
+    need = len(kept_runs) - 1
     add: list[int] = []
     drop: list[int] = []
     # cheapest: fill the smallest fillable gaps, or drop the smallest droppable runs
@@ -171,10 +185,10 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
             free = own[j] == CONTOUR
             addable = ~blocked[j]
             for e in bad:
-                cyc = rings.cycle(int(e))
+                cyc, closed = rings.cycle(int(e))
                 if not kept[cyc].any():
                     continue
-                add, drop = _fix(cyc, level > j, free, addable)
+                add, drop = _fix(cyc, closed, level > j, free, addable)
                 if not add and not drop:
                     left += 1
                     continue
@@ -187,4 +201,114 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
         stats["left"] = left
         if not changed:
             break
+    return stats
+
+
+def _face_keys(v: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """Keys of the 4 faces of each tet ``(m, 4)``: face ``f`` omits slot ``f``."""
+    out = np.empty((len(v), 4), np.int64)
+    for f in range(4):
+        s = np.sort(np.delete(v, f, axis=1), axis=1)
+        out[:, f] = (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+    return out
+
+
+def _vertex_components(p_idx, s_idx, v, fk, n):  # noqa: ANN001, ANN202
+    """Components of (parent, vertex-slot) incidences linked by shared faces containing
+    the vertex; returns (vertex of each incidence, component of each incidence)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    vert = v[p_idx, s_idx]
+    node = np.arange(len(p_idx))
+    rows, keys = [], []
+    for f in range(4):
+        sel = s_idx != f
+        rows.append(node[sel])
+        keys.append(fk[p_idx[sel], f])
+    rows = np.concatenate(rows)
+    keys = np.concatenate(keys)
+    vk = vert[rows]
+    o = np.lexsort((keys, vk))
+    rs, ks, vs = rows[o], keys[o], vk[o]
+    same = (ks[1:] == ks[:-1]) & (vs[1:] == vs[:-1])
+    a, b = rs[:-1][same], rs[1:][same]
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(len(node), len(node)))
+    _, comp = connected_components(g, directed=False)
+    return vert, comp
+
+
+def repair_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], level: NDArray[np.int64],
+                    own: NDArray[np.int8], blocked: NDArray[np.bool_], upper: bool
+                    ) -> dict[str, int]:
+    """R3: at each slice vertex, the kept pieces of one layer must be face-connected and
+    so must the dropped ones (the link is then a disc).
+
+    Kept components made only of free pieces, apart from the one holding the vertex's
+    fixed pieces, are dropped; dropped components made only of free, addable pieces
+    (pockets), apart from the one holding fixed drops, are filled. In place on ``level``.
+
+    Parameters
+    ----------
+    kind, v : as for :class:`Rings`
+    level : (m,) int
+        Number of nested solids keeping each piece of this layer (modified).
+    own : (R, m) int8
+        Class of each piece's carrier per level.
+    blocked : (R, m) bool
+        Pieces that must never be added.
+    upper : bool
+        The layer: False for the lower pieces (vertices of slice k), True for the upper.
+    """
+    from slicefem.meshing._classify import EXTERNAL, INTERNAL
+
+    n = int(v.max()) + 1 if v.size else 1
+    fk = _face_keys(v, n)
+    slots = np.arange(4)
+    in_layer = (slots[None, :] >= kind[:, None]) if upper else (slots[None, :] < kind[:, None])
+    stats = {"pinched": 0, "fixed": 0, "left": 0}
+    R = own.shape[0]
+    for j in range(R):
+        for want in (True, False):
+            kept = level > j
+            has_kept = np.zeros(n, bool)
+            pk, sk = np.nonzero(in_layer & kept[:, None])
+            has_kept[v[pk, sk]] = True
+            sel_set = kept if want else ~kept
+            p_idx, s_idx = np.nonzero(in_layer & sel_set[:, None])
+            if len(p_idx) == 0:
+                continue
+            if not want:  # only vertices that have kept pieces matter
+                ok = has_kept[v[p_idx, s_idx]]
+                p_idx, s_idx = p_idx[ok], s_idx[ok]
+                if len(p_idx) == 0:
+                    continue
+            vert, comp = _vertex_components(p_idx, s_idx, v, fk, n)
+            pair = np.unique(np.c_[vert, comp], axis=0)
+            cnt = np.bincount(pair[:, 0], minlength=n)
+            bad = np.flatnonzero(cnt > 1)
+            stats["pinched"] += len(bad)
+            anchor_cls = INTERNAL if want else EXTERNAL
+            for x in bad:
+                sel = np.flatnonzero(vert == x)
+                comps = np.unique(comp[sel])
+                anchored = [c for c in comps
+                            if (own[j, p_idx[sel[comp[sel] == c]]] == anchor_cls).any()]
+                if len(anchored) > 1:
+                    stats["left"] += 1
+                    continue
+                if anchored:
+                    keep_c = anchored[0]
+                else:
+                    sizes = [int((comp[sel] == c).sum()) for c in comps]
+                    keep_c = comps[int(np.argmax(sizes))]
+                other = p_idx[sel[comp[sel] != keep_c]]
+                if (own[j, other] != CONTOUR).any() or (not want and blocked[j, other].any()):
+                    stats["left"] += 1
+                    continue
+                if want:
+                    level[other] = np.minimum(level[other], j)
+                else:
+                    level[other] = np.maximum(level[other], j + 1)
+                stats["fixed"] += 1
     return stats

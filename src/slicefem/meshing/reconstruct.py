@@ -43,7 +43,13 @@ from slicefem.meshing._classify import (
     SliceClasses,
     classify_slice,
 )
-from slicefem.meshing._repair import Rings, repair_rings
+from slicefem.meshing._repair import (
+    LOWER_EDGES,
+    UPPER_EDGES,
+    Rings,
+    repair_rings,
+    repair_vertices,
+)
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._subdivide import pieces
@@ -364,9 +370,7 @@ def reconstruct(
         n_peel = int((flat & ~(lower[0] | upper[0])).sum())
         level_lower = lower.sum(0)
         level_upper = upper.sum(0)
-        rings = Rings(kind, v, odd)
-        rep_l = repair_rings(rings, level_lower, c1, blocked)
-        rep_u = repair_rings(rings, level_upper, c2, blocked)
+        rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked)
         lower, upper = level_lower > 0, level_upper > 0
         n_flat_kept = int((flat & (lower | upper)).sum())
         t_classify += time.perf_counter() - tc
@@ -409,9 +413,7 @@ def reconstruct(
                          "cut": int((lower ^ upper).sum()), "inter_component": n_inter,
                          "tets": int(len(sub)), "slivers_dropped": n_peel,
                          "slivers_kept": n_flat_kept,
-                         "rings_broken": rep_l["broken"] + rep_u["broken"],
-                         "rings_fixed": rep_l["fixed"] + rep_u["fixed"],
-                         "rings_left": rep_l["left"] + rep_u["left"]})
+                         **rep})
         t_sub += time.perf_counter() - ts
     times["classify"] = t_classify
     ts = time.perf_counter()
@@ -452,6 +454,34 @@ def reconstruct(
     times["total"] = time.perf_counter() - t0
     report["times"] = times
     return Reconstruction(mesh, report, verification)
+
+
+def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, rounds=4):  # noqa: ANN001, ANN202
+    """Repairs R1 (fans around contour edges), R2 (rings around cross edges) and R3
+    (pieces at a slice vertex face-connected), on free pieces, until nothing changes."""
+    rings = Rings(kind, v, odd)
+    fans_l = Rings(kind, v, odd, LOWER_EDGES)
+    fans_u = Rings(kind, v, odd, UPPER_EDGES)
+    out = {"rings_broken": 0, "rings_fixed": 0, "rings_left": 0, "pinched_vertices": 0,
+           "vertices_fixed": 0, "vertices_left": 0}
+    for rnd in range(rounds):
+        before = (level_lower.copy(), level_upper.copy())
+        stats = [repair_rings(fans_l, level_lower, c1, blocked),
+                 repair_rings(fans_u, level_upper, c2, blocked),
+                 repair_rings(rings, level_lower, c1, blocked),
+                 repair_rings(rings, level_upper, c2, blocked)]
+        vstats = [repair_vertices(kind, v, level_lower, c1, blocked, upper=False),
+                  repair_vertices(kind, v, level_upper, c2, blocked, upper=True)]
+        if rnd == 0:
+            out["rings_broken"] = sum(s_["broken"] for s_ in stats)
+            out["pinched_vertices"] = sum(s_["pinched"] for s_ in vstats)
+        out["rings_fixed"] += sum(s_["fixed"] for s_ in stats)
+        out["vertices_fixed"] += sum(s_["fixed"] for s_ in vstats)
+        out["rings_left"] = sum(s_["left"] for s_ in stats)
+        out["vertices_left"] = sum(s_["left"] for s_ in vstats)
+        if np.array_equal(before[0], level_lower) and np.array_equal(before[1], level_upper):
+            break
+    return out
 
 
 #: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3.
