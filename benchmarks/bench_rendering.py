@@ -181,7 +181,7 @@ def skull_section(quick: bool) -> list[str]:
         t = time.perf_counter()
         img = render_scene(g, volumes=half, tf="bone", mode=mode, size=size, azimuth=-70,
                            elevation=15, clip=ClipPlane(tuple(centre), (0, 1, 0)),
-                           clip_mesh=False)
+                           clip_mesh=False, mesh_color=(0.35, 0.75, 1.0))
         times[mode] = (time.perf_counter() - t, img.info["mappers"][0]["mapper"])
         imgs.append(img)
     from PIL import Image

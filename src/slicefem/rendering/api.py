@@ -34,6 +34,7 @@ def render_scene(mesh: TetMesh | TriSurface | None = None, *, field: str | None 
                  camera: ParallelCamera | None = None, size: tuple[int, int] = (256, 256),
                  azimuth: float = 30.0, elevation: float = 20.0, mapper: str = "auto",
                  mesh_opacity: float = 1.0, cmap: str = "viridis", isovalues=(),
+                 mesh_color=(0.85, 0.85, 0.8),
                  background=(0.0, 0.0, 0.0), out: str | os.PathLike[str] | None = None
                  ) -> RenderedImage:
     """Render a mesh (coloured by ``field``) and/or volumes, offscreen.
@@ -78,6 +79,7 @@ def render_scene(mesh: TetMesh | TriSurface | None = None, *, field: str | None 
     meshes = []
     if mesh is not None:
         meshes.append(MeshLayer(mesh, field, cmap=cmap, opacity=mesh_opacity,
+                                color=tuple(mesh_color),
                                 clip_planes=clips if clip_mesh else ()))
     vclips = clips if clip_volume else ()
     boxes = [v.bounds for v in vols] + ([np.r_[mesh.points.min(0), mesh.points.max(0)]]
