@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from slicefem._errors import ContourError
 
-__all__ = ["DEFAULT_LABEL", "ContourStack", "Slice", "clean_loop", "signed_area"]
+__all__ = ["DEFAULT_LABEL", "ContourStack", "Slice", "clean_loop", "signed_area", "signed_areas"]
 
 DEFAULT_LABEL = "solid"
 
@@ -42,11 +42,32 @@ def signed_area(loop: NDArray[np.float64]) -> float:
     >>> signed_area(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
     1.0
     """
-    x, y = loop[:, 0], loop[:, 1]
+    x, y = loop[:, 0] - loop[0, 0], loop[:, 1] - loop[0, 1]
     # Shoelace relative to the first vertex: better conditioned far from the origin.
-    x = x - x[0]
-    y = y - y[0]
-    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)))
+    return float(0.5 * (np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1])))
+
+
+def signed_areas(loops: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Signed areas of many closed polylines at once, ``(n_loops,)`` (vectorised).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    >>> signed_areas([sq, 2 * sq[::-1]]).tolist()
+    [1.0, -4.0]
+    """
+    if not len(loops):
+        return np.zeros(0)
+    counts = np.array([len(lp) for lp in loops])
+    pts = np.concatenate(loops)
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    owner = np.repeat(np.arange(len(loops)), counts)
+    rel = pts - pts[start][owner]  # relative to each loop's first vertex
+    nxt = np.arange(len(pts)) + 1
+    nxt[start + counts - 1] = start  # wrap (the wrap term is 0 relative to vertex 0)
+    cross = rel[:, 0] * rel[nxt, 1] - rel[nxt, 0] * rel[:, 1]
+    return 0.5 * np.add.reduceat(cross, start)
 
 
 def clean_loop(points: ArrayLike) -> NDArray[np.float64]:
@@ -70,10 +91,21 @@ def clean_loop(points: ArrayLike) -> NDArray[np.float64]:
         p = p[keep]
         while len(p) > 1 and np.all(p[-1] == p[0]):
             p = p[:-1]
-    n_distinct = len(np.unique(p, axis=0)) if len(p) else 0
+    n_distinct = _distinct_up_to_3(p)
     if n_distinct < 3:
         raise ValueError(f"a contour needs at least 3 distinct points; got {n_distinct}")
     return np.ascontiguousarray(p)
+
+
+def _distinct_up_to_3(p: NDArray[np.float64]) -> int:
+    """min(3, number of distinct rows of ``p``), in O(k)."""
+    if len(p) == 0:
+        return 0
+    off0 = np.any(p != p[0], axis=1)
+    if not off0.any():
+        return 1
+    q = p[int(np.argmax(off0))]
+    return 3 if np.any(off0 & np.any(p != q, axis=1)) else 2
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -148,7 +180,7 @@ class Slice:
     def region_areas(self, n_regions: int) -> NDArray[np.float64]:
         """Area of each region id ``1..n_regions`` in this slice, as an ``(n_regions,)`` array."""
         areas = np.zeros(n_regions + 1)
-        signed = np.array([abs(signed_area(lp)) for lp in self.loops])
+        signed = np.abs(signed_areas(self.loops))
         for i in range(self.n_loops):
             # Face area = own area - direct children's areas (children never overlap).
             areas[self.fill[i]] += signed[i] - signed[self.parent == i].sum()
@@ -409,19 +441,68 @@ class ContourStack:
 
 
 # ---------------------------------------------------------------------------- building
+def _clean_loops(contours: Sequence[ArrayLike]) -> list[NDArray[np.float64]] | None:
+    """:func:`clean_loop` on every contour of a slice at once (vectorised).
+
+    Returns ``None`` if any contour would fail, so the caller can locate the error.
+    """
+    arrs = []
+    for pts in contours:
+        a = np.asarray(pts, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != 2 or len(a) < 3:
+            return None
+        arrs.append(a)
+    if not arrs:
+        return []
+    counts = np.array([len(a) for a in arrs])
+    pts = np.concatenate(arrs)
+    if not np.isfinite(pts).all():
+        return None
+    n = len(arrs)
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    owner = np.repeat(np.arange(n), counts)
+    first = pts[start][owner]
+    # consecutive duplicates (within a loop)
+    keep = np.ones(len(pts), dtype=bool)
+    keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
+    keep[start] = True
+    # trailing points equal to the first point (a repeated closing point, or several)
+    same = np.all(pts == first, axis=1)
+    same[start] = False
+    differs = (~same).astype(np.int64)
+    total = np.add.reduceat(differs, start)
+    suffix = total[owner] - (np.cumsum(differs) - np.r_[0, np.cumsum(total)[:-1]][owner])
+    keep &= ~(same & (suffix == 0))
+    # at least 3 distinct points: one point off the first, and one off both
+    off0 = ~np.all(pts == first, axis=1) & keep
+    has_off = np.add.reduceat(off0.astype(np.int64), start) > 0
+    if not has_off.all():
+        return None
+    idx = np.where(off0, np.arange(len(pts)), len(pts))
+    q = pts[np.minimum.reduceat(idx, start)][owner]
+    off1 = off0 & np.any(pts != q, axis=1)
+    if not (np.add.reduceat(off1.astype(np.int64), start) > 0).all():
+        return None
+    kept = np.add.reduceat(keep.astype(np.int64), start)
+    cleaned = pts[keep]
+    return [np.ascontiguousarray(x) for x in np.split(cleaned, np.cumsum(kept)[:-1])]
+
+
 def _build_slice(
     z: float, contours: Sequence[ArrayLike], labels: list[str], label_id: Mapping[str, int]
 ) -> Slice:
-    loops = []
-    for c, pts in enumerate(contours):
-        lab = labels[c]
+    for c, lab in enumerate(labels):
         if lab not in label_id:
             raise ContourError(f"label '{lab}' is not among {list(label_id)}",
                                contour_index=c, label=lab)
-        try:
-            loops.append(clean_loop(pts))
-        except ValueError as err:
-            raise ContourError(str(err), contour_index=c, label=lab) from None
+    loops = _clean_loops(contours)
+    if loops is None:  # something is wrong: find and report the first bad contour
+        loops = []
+        for c, pts in enumerate(contours):
+            try:
+                loops.append(clean_loop(pts))
+            except ValueError as err:
+                raise ContourError(str(err), contour_index=c, label=labels[c]) from None
     if not loops:
         raise ContourError("slice has no contour")
     rings = shapely.linearrings(np.concatenate(loops), indices=np.repeat(
@@ -432,7 +513,7 @@ def _build_slice(
         reason = shapely.is_valid_reason(shapely.Polygon(loops[c]))
         raise ContourError(f"contour is self-intersecting: {reason}", contour_index=int(c),
                            label=labels[c])
-    areas = np.array([signed_area(lp) for lp in loops])
+    areas = signed_areas(loops)
     for c in np.flatnonzero(areas == 0.0):
         raise ContourError("contour has zero area (all points collinear)", contour_index=int(c),
                            label=labels[c])
