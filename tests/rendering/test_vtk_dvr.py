@@ -138,3 +138,19 @@ def test_isosurface_silhouette_is_where_rays_reach_the_isovalue(case):
     hit = out.rgba[..., 3] > 0.5
     assert reach.sum() > 100
     assert hit[reach].mean() > 0.97 and (~hit[miss]).mean() > 0.97
+
+
+def test_vtk_2d_tf_over_gradient_magnitude_matches_reference(case):
+    # opacity only in a band of gradient magnitudes: the boundary shell of the blob
+    vol, _, cam, _ = case
+    base = TransferFunction([[0, 1, 0.5, 0.2], [1, 0.2, 0.6, 1]], [[0, 0.05], [1, 0.05]])
+    t2 = TransferFunction2D.from_regions(
+        base, [{"value": [0.02, 1.0], "second": [0.045, 0.08], "opacity": 0.1}],
+        second_range=(0.0, 0.1), n_value=256, n_second=101)
+    ref = reference_render(vol, t2, cam, sample_distance=0.5)
+    out = vtk_render_volume(vol, t2, cam, sample_distance=0.5)
+    assert out.info["mapper"] == "gpu"
+    assert psnr(ref.rgb, out.rgb) >= 40.0
+    # and it differs from the 1D function of the same values (the band matters)
+    one = reference_render(vol, base.scaled_opacity(2.0), cam, sample_distance=0.5)
+    assert psnr(one.rgb, out.rgb) < 30.0

@@ -159,10 +159,15 @@ def build_vtk_volume(layer: VolumeLayer, mapper_name: str):
         if is2d:
             prop.SetTransferFunctionModeTo2D()
             rng = img.GetPointData().GetScalars().GetRange()
-            # VTK maps the table's x axis onto the data range; resample our table onto it.
-            nv, ng = 256, tf.rgba.shape[1]
+            # Measured (VTK 9.7, GPU mapper): the table's x axis spans the data range and
+            # its y axis is 4 |grad v| h / (max - min), h the voxel size (isotropic grids;
+            # approximate for anisotropic ones, where h is the mean spacing). Resample our
+            # table onto those coordinates.
+            nv, ng = 256, max(int(tf.rgba.shape[1]), 64)
             v = np.linspace(rng[0], rng[1], nv)
-            s = np.linspace(tf.second_range[0], tf.second_range[1], ng)
+            h = float(np.mean(vol.spacing))
+            span = max(rng[1] - rng[0], 1e-30)
+            s = np.linspace(0.0, 1.0, ng) * span / (4.0 * h)
             table = tf.lookup(v[:, None], s[None, :])
             # measured: VTK applies no opacity correction to 2D tables (the opacity is
             # per sample), so correct for the step here to keep tf.unit_distance honest.
