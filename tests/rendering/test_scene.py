@@ -165,3 +165,22 @@ def test_golden_gpu_mip(vol):
     img = vtk_render_volume(vol, grey, orbit_camera(vol.bounds, 10, 60, size=(96, 96)),
                             mapper="gpu", mode="mip", sample_distance=0.5)
     _golden("gpu_mip_blob", img, min_psnr=35, max_diff=24 / 255)
+
+
+def test_overlapping_volumes_are_one_multi_volume():
+    from slicefem.rendering.transfer import TransferFunction
+    a = blob(33)
+    b = ImageVolume(a.values, a.spacing, a.origin + np.array([10.0, 0, 0]), "b")
+    tf = smooth_tf(scale=3.0)
+    clear = TransferFunction(tf.color, [[0, 0], [1, 0]])
+    cam = axis_camera(np.r_[a.bounds[:3], b.bounds[3:]], 2, size=(48, 64))
+    alone = Scene((VolumeLayer(a, tf, sample_distance=0.5),), camera=cam, mapper="gpu").render()
+    with_clear = Scene((VolumeLayer(a, tf, sample_distance=0.5),
+                        VolumeLayer(b, clear, sample_distance=0.5)), camera=cam).render()
+    both = Scene((VolumeLayer(a, tf, sample_distance=0.5),
+                  VolumeLayer(b, tf, sample_distance=0.5)), camera=cam).render()
+    assert all("vtkMultiVolume" in m["reason"] for m in both.info["mappers"])
+    assert max_abs_diff(alone.rgb, with_clear.rgb) <= 1 / 255     # a clear volume adds nothing
+    x = cam.pixel_points()[..., 0]
+    assert alone.rgb[x > 18].max() < 1 / 255 < 0.1 < both.rgb[x > 18].max()
+    assert both.rgba[..., 3].sum() > alone.rgba[..., 3].sum()

@@ -29,7 +29,13 @@ from slicefem._atomic import atomic_path
 from slicefem.mesh import TetMesh, TriSurface
 from slicefem.rendering import _vtk
 from slicefem.rendering.camera import ParallelCamera, orbit_camera
-from slicefem.rendering.dvr import VolumeLayer, build_vtk_volume, choose_mapper, set_camera
+from slicefem.rendering.dvr import (
+    VolumeLayer,
+    _boxes_overlap,
+    build_vtk_volume,
+    choose_mapper,
+    set_camera,
+)
 from slicefem.rendering.reference import ClipPlane, RenderedImage
 
 __all__ = ["MeshLayer", "Scene", "save_png"]
@@ -168,6 +174,25 @@ def _mesh_actor(layer: MeshLayer):
     return actor, lut
 
 
+def _multi_volume(layers):
+    """Overlapping volumes in one GPU ray cast (``vtkMultiVolume``): samples of all volumes
+    are composited in depth order along each ray."""
+    mapper = _vtk.vtkGPUVolumeRayCastMapper()
+    mapper.SetAutoAdjustSampleDistances(0)
+    mapper.SetSampleDistance(min(v.step for v in layers))
+    mapper.SetUseJittering(int(any(v.jitter for v in layers)))
+    mv = _vtk.vtkMultiVolume()
+    mv.SetMapper(mapper)
+    keep = []
+    for port, layer in enumerate(layers):
+        actor = build_vtk_volume(layer, "gpu")
+        mapper.SetInputDataObject(port, actor._slicefem_keep[0])
+        mv.SetVolume(actor, port)
+        keep.append(actor)
+    mv._slicefem_keep = (mapper, keep)
+    return mv
+
+
 class Scene:
     """Volumes and meshes with a camera; renders offscreen.
 
@@ -220,12 +245,20 @@ class Scene:
             ren.AddActor(actor)
             if lut is not None and m.scalar_bar:
                 luts.append((lut, m.field))
+        overlapping = [i for i, v in enumerate(self.volumes)
+                       if any(_boxes_overlap(v.volume.bounds, o.volume.bounds)
+                              for j, o in enumerate(self.volumes) if j != i)]
         for i, v in enumerate(self.volumes):
             others = self.volumes[:i] + self.volumes[i + 1:]
             name, reason = choose_mapper(v, others=others, translucent_geometry=translucent,
                                          requested=self.mapper)
+            if i in overlapping and name == "gpu":
+                reason += "; drawn as one vtkMultiVolume"
             mappers.append({"volume": v.volume.name, "mapper": name, "reason": reason})
-            ren.AddVolume(build_vtk_volume(v, name))
+            if i not in overlapping or name != "gpu":
+                ren.AddVolume(build_vtk_volume(v, name))
+        if len(overlapping) > 1 and all(mappers[i]["mapper"] == "gpu" for i in overlapping):
+            ren.AddVolume(_multi_volume([self.volumes[i] for i in overlapping]))
         for k, (lut, title) in enumerate(luts[:2]):
             bar = _vtk.vtkScalarBarActor()
             bar.SetLookupTable(lut)
