@@ -66,3 +66,54 @@ def test_bad_contours_are_located(loops, match):
 def test_same_height_twice_is_an_error():
     with pytest.raises(ContourError, match="both at z=1"):
         ContourStack.from_arrays([1.0, 1.0], [[circle()], [circle()]])
+
+
+# ---------------------------------------------------------------------------- added tests
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as hst  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+from slicefem.contours import _clean_loops, clean_loop, signed_areas  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(hst.lists(arrays(np.float64, hst.tuples(hst.integers(0, 9), hst.just(2)),
+                        elements=hst.sampled_from([0.0, 1.0, 2.0, -0.0, 1.5])),
+                 min_size=1, max_size=4))
+def test_vectorised_cleaning_matches_clean_loop(loops):
+    fast = _clean_loops(loops)
+    ref = []
+    for lp in loops:
+        try:
+            ref.append(clean_loop(lp))
+        except ValueError:
+            assert fast is None
+            return
+    assert fast is not None and all(np.array_equal(a, b) for a, b in zip(fast, ref))
+
+
+def test_signed_areas_match_signed_area(rng):
+    loops = [rng.normal(size=(k, 2)) + 1e6 for k in (3, 5, 40)]
+    np.testing.assert_allclose(signed_areas(loops), [signed_area(lp) for lp in loops],
+                               rtol=1e-9)
+
+
+def test_copies_and_region_polygons():
+    st = ContourStack.from_arrays(
+        [0.0, 1.0, 2.0],
+        [[circle(3.0), circle(2.0), circle(1.0)]] * 2 + [[circle(3.0)]],
+        [["enamel", "dentin", "pulp"]] * 2 + [["enamel"]])
+    polys = st.slices[0].region_polygons()
+    np.testing.assert_allclose([polys[i].area for i in (1, 2, 3)], st.areas()[0], rtol=1e-12)
+    sub = st.with_labels(["dentin", "pulp"])
+    assert sub.labels == ("dentin", "pulp") and sub.n_slices == 2
+    assert st.cropped(0.5, 2.0).z.tolist() == [1.0, 2.0]
+    merged = st.relabelled({"pulp": "dentin"})
+    assert merged.labels == ("enamel", "dentin")
+    # the merged label nests in itself: the former pulp disc is now a dentin hole
+    assert merged.region_at(0.0, [0.0, 1.5, 2.5], [0, 0, 0]).tolist() == [0, 2, 1]
+
+
+def test_points_with_too_few_distinct_values_are_named():
+    with pytest.raises(ContourError, match=r"got 2: \(0, 0\), \(1, 0\)"):
+        ContourStack.from_arrays([0.0], [[np.array([[0, 0], [1, 0], [0, 0], [1, 0]], float)]])

@@ -93,7 +93,9 @@ def clean_loop(points: ArrayLike) -> NDArray[np.float64]:
             p = p[:-1]
     n_distinct = _distinct_up_to_3(p)
     if n_distinct < 3:
-        raise ValueError(f"a contour needs at least 3 distinct points; got {n_distinct}")
+        pts = ", ".join(f"({a:.9g}, {b:.9g})" for a, b in np.unique(p, axis=0)) if len(p) else ""
+        raise ValueError(f"a contour needs at least 3 distinct points; got {n_distinct}"
+                         + (f": {pts}" if pts else ""))
     return np.ascontiguousarray(p)
 
 
@@ -488,6 +490,22 @@ def _clean_loops(contours: Sequence[ArrayLike]) -> list[NDArray[np.float64]] | N
     return [np.ascontiguousarray(x) for x in np.split(cleaned, np.cumsum(kept)[:-1])]
 
 
+def _where_not_simple(loop: NDArray[np.float64]) -> str:
+    """`` at (x, y) (GEOS reason), near point i (xi, yi)`` for a non-simple ring."""
+    import re
+
+    reason = shapely.is_valid_reason(shapely.Polygon(loop))
+    m = re.match(r"^(.*?)\[(\S+) (\S+)\]$", reason or "")
+    if not m:
+        return f" ({reason})" if reason and reason != "Valid Geometry" else ""
+    x, y = float(m.group(2)), float(m.group(3))
+    i = int(np.argmin(np.hypot(loop[:, 0] - x, loop[:, 1] - y)))
+    what = m.group(1).strip().lower()
+    what = "" if what in ("self-intersection", "ring self-intersection") else f" ({what})"
+    return (f" at ({x:.9g}, {y:.9g}){what}, near point {i} "
+            f"({loop[i, 0]:.9g}, {loop[i, 1]:.9g})")
+
+
 def _build_slice(
     z: float, contours: Sequence[ArrayLike], labels: list[str], label_id: Mapping[str, int]
 ) -> Slice:
@@ -510,12 +528,13 @@ def _build_slice(
     # 1. each contour simple (no self-intersection, no zero-area spike).
     simple = shapely.is_simple(rings)
     for c in np.flatnonzero(~simple):
-        reason = shapely.is_valid_reason(shapely.Polygon(loops[c]))
-        raise ContourError(f"contour is self-intersecting: {reason}", contour_index=int(c),
-                           label=labels[c])
+        raise ContourError(f"contour is self-intersecting{_where_not_simple(loops[c])}",
+                           contour_index=int(c), label=labels[c])
     areas = signed_areas(loops)
     for c in np.flatnonzero(areas == 0.0):
-        raise ContourError("contour has zero area (all points collinear)", contour_index=int(c),
+        lp = loops[c]
+        raise ContourError("contour has zero area (all points collinear, from "
+                           f"({lp[0, 0]:.9g}, {lp[0, 1]:.9g}))", contour_index=int(c),
                            label=labels[c])
     # 2. no two contours cross or touch.
     if len(loops) > 1:

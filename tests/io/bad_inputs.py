@@ -31,10 +31,11 @@ CASES = [
     ("inf", _doc([{"label": "pulp", "points": [[0, 0], [float("inf"), 0], [0, 1]]}]),
      r"slice 1, z=2\.5: contour 0 \('pulp'\): point 1 is not finite: \(inf, 0", True),
     ("two_points", _doc([{"label": "pulp", "points": [[0, 0], [1, 0], [0, 0], [1, 0]]}]),
-     r"slice 1, z=2\.5: contour 0 \('pulp'\): a contour needs at least 3 distinct", True),
+     r"slice 1, z=2\.5: contour 0 \('pulp'\): a contour needs at least 3 distinct points; "
+     r"got 2: \(0, 0\), \(1, 0\)", True),
     ("self_intersecting", _doc([{"label": "pulp", "points": [[0, 0], [1, 1], [1, 0], [0, 1]]}]),
-     r"slice 1, z=2\.5: contour 0 \('pulp'\): contour is self-intersecting: "
-     r"Self-intersection\[0\.5 0\.5\]", True),
+     r"slice 1, z=2\.5: contour 0 \('pulp'\): contour is self-intersecting at \(0\.5, 0\.5\), "
+     r"near point \d \(", True),
     ("crossing", _doc([{"label": "pulp", "points": _circle(1.0)},
                        {"label": "pulp", "points": _circle(1.0, cx=1.5)}]),
      r"slice 1, z=2\.5: contour 0 \('pulp'\): contour crosses or touches contour 1 "
