@@ -154,3 +154,26 @@ def test_vtk_2d_tf_over_gradient_magnitude_matches_reference(case):
     # and it differs from the 1D function of the same values (the band matters)
     one = reference_render(vol, base.scaled_opacity(2.0), cam, sample_distance=0.5)
     assert psnr(one.rgb, out.rgb) < 30.0
+
+
+def test_gpu_rgba_and_depth_image_agree_with_reference(case):
+    vol, tf, cam, ref = case
+    out = vtk_render_volume(vol, tf, cam, sample_distance=0.5, want_depth=True)
+    assert out.info["mapper"] == "gpu" and "depth" in out.info["mapper_reason"]
+    m = compare_images(ref.rgb, out.rgb)
+    assert m["max_abs_255"] <= 3.0 and m["psnr"] >= 45.0, m
+    both = np.isfinite(ref.depth) & np.isfinite(out.depth)
+    assert both.sum() > 0.95 * np.isfinite(ref.depth).sum()
+    # first non-zero sample: within about two sample distances (different ray starts)
+    assert np.abs(ref.depth[both] - out.depth[both]).max() <= 1.0
+
+
+def test_jitter_perturbs_but_stays_close(case):
+    vol, tf, cam, ref = case
+    strong = tf.scaled_opacity(4.0)
+    ref = reference_render(vol, strong, cam, sample_distance=1.5)
+    plain = vtk_render_volume(vol, strong, cam, mapper="gpu", sample_distance=1.5)
+    jit = vtk_render_volume(vol, strong, cam, sample_distance=1.5, jitter=True)
+    assert jit.info["mapper"] == "gpu" and "jittering" in jit.info["mapper_reason"]
+    assert max_abs_diff(plain.rgb, jit.rgb) > 1 / 255       # jitter did something
+    assert psnr(ref.rgb, jit.rgb) > 30.0

@@ -247,7 +247,8 @@ def set_camera(renderer, camera: ParallelCamera, bounds: NDArray) -> tuple[float
 
 def vtk_render_volume(layer: VolumeLayer | ImageVolume, tf=None, camera: ParallelCamera | None = None,
                       *, mapper: str = "auto", size: tuple[int, int] = (128, 128),
-                      frames: int = 1, **layer_kw) -> RenderedImage:
+                      frames: int = 1, want_depth: bool = False,
+                      **layer_kw) -> RenderedImage:
     """Render one volume with a VTK mapper, offscreen.
 
     Parameters
@@ -260,6 +261,10 @@ def vtk_render_volume(layer: VolumeLayer | ImageVolume, tf=None, camera: Paralle
     frames : int
         Render this many times (``info["frame_times"]`` holds each; the first includes
         shader compilation / texture upload).
+    want_depth : bool
+        Also return the volume's depth image (the GPU mapper's RenderToImage mode): depth
+        from the focal plane of the first sample with non-zero opacity, ``inf`` elsewhere
+        (the same definition as DVRT's Z image).
 
     Returns
     -------
@@ -269,24 +274,42 @@ def vtk_render_volume(layer: VolumeLayer | ImageVolume, tf=None, camera: Paralle
     if isinstance(layer, ImageVolume):
         layer = VolumeLayer(layer, tf, **layer_kw)
     cam = camera or orbit_camera(layer.volume.bounds, size=size)
-    name, reason = choose_mapper(layer, requested=mapper)
+    name, reason = choose_mapper(layer, requested=mapper, want_depth=want_depth)
     actor = build_vtk_volume(layer, name)
+    if want_depth:
+        actor.GetMapper().RenderToImageOn()
     ren = _vtk.vtkRenderer()
     ren.SetBackground(0, 0, 0)
     ren.SetBackgroundAlpha(0.0)
     ren.AddVolume(actor)
     rw = _vtk.new_render_window(cam.size)
     rw.AddRenderer(ren)
-    set_camera(ren, cam, layer.volume.bounds)
+    dist, near, far = set_camera(ren, cam, layer.volume.bounds)
     times = []
     for _ in range(max(1, frames)):
         t = time.perf_counter()
         rw.Render()
         times.append(time.perf_counter() - t)
-    rgba, _ = _vtk.read_window(rw)
+    depth = np.full(cam.size, np.inf)
+    if want_depth:
+        m = actor.GetMapper()
+        cimg, dimg = _vtk.vtkImageData(), _vtk.vtkImageData()
+        m.GetColorImage(cimg)
+        m.GetDepthImage(dimg)
+        h, w = cam.size
+        col = _vtk.numpy_support.vtk_to_numpy(cimg.GetPointData().GetScalars())
+        rgba = col.reshape(h, w, -1)[::-1].astype(np.float64)
+        rgba = rgba / 255.0 if col.dtype == np.uint8 else rgba
+        rgba[rgba[..., 3] == 0] = 0.0   # the colour image leaves the background undefined
+        z = _vtk.numpy_support.vtk_to_numpy(dimg.GetPointData().GetScalars())
+        z = z.reshape(h, w, -1)[::-1, :, 0].astype(np.float64)
+        z = z / 255.0 if z.max() > 1.0 else z
+        depth = np.where((z < 1.0) & (rgba[..., 3] > 0), near + z * (far - near) - dist, np.inf)
+    else:
+        rgba, _ = _vtk.read_window(rw)
     rw.Finalize()
     # The colour buffer holds premultiplied colour over a transparent black background.
-    return RenderedImage(rgba, np.full(cam.size, np.inf),
+    return RenderedImage(rgba, depth,
                          {"renderer": "vtk", "mapper": name, "mapper_reason": reason,
                           "mode": layer.mode, "sample_distance": layer.step,
                           "frame_times": times})
