@@ -135,6 +135,10 @@ class ImproveReport:
         return "\n".join(lines)
 
 
+def _cross2(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+
+
 # ---------------------------------------------------------------------------- faces
 @dataclass(frozen=True, slots=True)
 class _Faces:
@@ -308,7 +312,7 @@ def _dist_to_faces_planar(q: NDArray[np.float64], points: NDArray[np.float64], f
         lf = loc[f]
         xy = points[used, :2]
         pp = xy[lf]
-        cw = np.cross(pp[:, 1] - pp[:, 0], pp[:, 2] - pp[:, 0]) < 0
+        cw = _cross2(pp[:, 1] - pp[:, 0], pp[:, 2] - pp[:, 0]) < 0
         lf[cw] = lf[cw][:, ::-1]
         try:
             finder = Triangulation(xy[:, 0], xy[:, 1], lf).get_trifinder()
@@ -509,18 +513,18 @@ def _refine_plane(xy: NDArray[np.float64], tri: NDArray[np.int64], seg: NDArray[
 
     amax0 = float(np.min(max_area(xy)))
     data = {"vertices": xy, "segments": seg}
-    out = triangle.triangulate(data, f"pYQq{min_angle:g}a{amax0:.17g}")
+    out = triangle.triangulate(data, f"pYYQq{min_angle:g}a{amax0:.17g}")
     # Graded: refine where the wanted area is smaller (a few passes).
     for _ in range(6):
         v, t = out["vertices"], out["triangles"]
         c = v[t].mean(axis=1)
         want = max_area(c)
         p = v[t]
-        area = 0.5 * np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+        area = 0.5 * np.abs(_cross2(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
         if (area <= 1.5 * want).all() or np.allclose(want, amax0):
             break
         out = triangle.triangulate({"vertices": v, "triangles": t, "segments": out.get("segments", seg),
-                                    "triangle_max_area": want}, f"rpYQq{min_angle:g}a")
+                                    "triangle_max_area": want}, f"rpYYQq{min_angle:g}a")
     v, t = out["vertices"], out["triangles"]
     if len(v) < len(xy) or not np.array_equal(v[:len(xy)], xy):
         raise MeshingError("plane refinement lost or moved an input vertex")
@@ -568,7 +572,7 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         z0 = float(planes[k])
         # Orient CCW in xy for matplotlib.
         p = xy[lf]
-        cw = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) < 0
+        cw = _cross2(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) < 0
         lf[cw] = lf[cw][:, ::-1]
         # Segments: facet-set boundary edges, edges between faces of different cell pairs,
         # and edges shared with any other kept facet.
@@ -589,10 +593,24 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         h_plane = plane_factor * (min(thick) if thick else float(np.ptp(xy, axis=0).max()))
         area_of = lambda h: np.sqrt(3.0) / 4.0 * h * h  # noqa: E731
 
-        def max_area(c2, z0=z0, h_plane=h_plane):
+        side_r = np.c_[r0[sel], r1[sel]]
+        finder = None
+        if size is not None and any(r.kind == "region" for r in size.refinements):
+            from matplotlib.tri import Triangulation
+
+            finder = Triangulation(xy[:, 0], xy[:, 1], lf).get_trifinder()
+
+        def max_area(c2, z0=z0, h_plane=h_plane, finder=finder, side_r=side_r):
             h = np.full(len(c2), h_plane)
             if size is not None:
-                h = np.minimum(h, size(np.c_[c2, np.full(len(c2), z0)]))
+                p3 = np.c_[c2, np.full(len(c2), z0)]
+                if finder is None:
+                    h = np.minimum(h, size(p3))
+                else:
+                    w = np.asarray(finder(c2[:, 0], c2[:, 1]), np.int64)
+                    ra = np.where(w >= 0, side_r[np.maximum(w, 0), 0], 0)
+                    rb = np.where(w >= 0, side_r[np.maximum(w, 0), 1], 0)
+                    h = np.minimum(h, np.minimum(size(p3, ra), size(p3, rb)))
             return area_of(h)
 
         v, t, where = _refine_plane(xy, lf, seg, max_area, min_angle)
@@ -687,7 +705,10 @@ def _mesh_gmsh(P, F, pairs, ncell, cell_region, size, algorithm=1):
         if size is not None:
             gmsh.model.mesh.setSizeCallback(
                 lambda dim, tag, x, y, z, lc: float(min(lc, size(np.array([[x, y, z]]))[0])))
-        gmsh.model.mesh.generate(3)
+        try:
+            gmsh.model.mesh.generate(3)
+        except Exception as err:  # gmsh raises plain Exception
+            raise MeshingError(f"gmsh: {err}") from err
         nt, xyz, _ = gmsh.model.mesh.getNodes()
         nt = nt.astype(np.int64)
         xyz = xyz.reshape(-1, 3)
@@ -1066,10 +1087,10 @@ def improve(
             hmin = np.full(ncell, np.inf)
             np.minimum.at(hmin, cell, hc)
             maxvol = np.where(np.isfinite(hmin), hmin ** 3 / (6 * np.sqrt(2)), 0.0)
-        order = ["gmsh", "tetgen"] if mesher == "auto" else [mesher]
+        order = ["gmsh", "hxt", "tetgen"] if mesher == "auto" else [mesher]
         for which in order:
-            if mesher == "auto" and which == "tetgen" and candidates:
-                continue  # TetGen -Y leaves slivers in thin slabs: a fallback only
+            if mesher == "auto" and which != "gmsh" and candidates:
+                continue  # fallbacks only: HXT is slower here, TetGen -Y leaves slivers
             if which == "tetgen":
                 m2 = attempt("tetgen", lambda: _compact(*_mesh_tetgen(
                     P, F, pairs, seeds, seed_region, maxvol, radius_edge, min_dihedral),

@@ -97,8 +97,8 @@ class SizeField:
                 d = np.linalg.norm(p - np.asarray(r.at, float), axis=1)
             elif r.kind == "plane":
                 n = np.asarray(r.at[:3], float)
-                n = n / np.linalg.norm(n)
-                d = np.abs(p @ n - r.at[3])
+                nn = float(np.linalg.norm(n))
+                d = np.abs(p @ (n / nn) - r.at[3] / nn)
             else:
                 if region is None:
                     continue

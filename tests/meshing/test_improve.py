@@ -1,0 +1,235 @@
+"""improve(): better shapes with the boundary, interfaces and slice sections kept."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slicefem.contours import ContourStack
+from slicefem.mesh import TetMesh, check_mesh
+from slicefem.meshing import improve as imp
+from slicefem.meshing.improve import (constraint_faces, geometric_bound, improve, kept_geometry,
+                                      smooth_interior)
+from slicefem.meshing.quality import tet_quality
+from slicefem.meshing.sizing import Refinement, SizeField, parse_size
+from slicefem.meshing.verify import verify
+
+
+def _circle(r, n, phase=0.0):
+    t = phase + np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.c_[r * np.cos(t), r * np.sin(t)]
+
+
+def extruded(z=(0.0, 0.1, 0.2), scale=(1.0, 0.97, 0.9), n_outer=96, n_inner=48, r_inner=0.4):
+    """A slice-exact two-region mesh (annulus 'dentin' around a disc 'pulp'): the same
+    triangulated section at every slice, scaled, joined by prisms split into 3 tets."""
+    import triangle
+
+    o, i = _circle(1.0, n_outer), _circle(r_inner, n_inner, 0.1)
+    seg = np.r_[np.c_[np.arange(n_outer), (np.arange(n_outer) + 1) % n_outer],
+                n_outer + np.c_[np.arange(n_inner), (np.arange(n_inner) + 1) % n_inner]]
+    t = triangle.triangulate({"vertices": np.r_[o, i], "segments": seg,
+                              "regions": [[0.7, 0, 1, 0], [0, 0, 2, 0]]}, "pqAQ")
+    v2, tri = t["vertices"], np.sort(t["triangles"], axis=1)
+    reg = t["triangle_attributes"][:, 0].astype(np.int32)
+    nv, zs, sc = len(v2), np.asarray(z, float), np.asarray(scale, float)
+    pts = np.concatenate([np.c_[v2 * sc[k], np.full(nv, zs[k])] for k in range(len(zs))])
+    tets, treg = [], []
+    for k in range(len(zs) - 1):
+        (v0, v1, v2_), (w0, w1, w2) = (tri + k * nv).T, (tri + (k + 1) * nv).T
+        tets += [np.c_[v0, v1, v2_, w2], np.c_[v0, v1, w1, w2], np.c_[v0, w0, w1, w2]]
+        treg += [reg] * 3
+    T = np.concatenate(tets)
+    p = pts[T]
+    neg = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) < 0
+    T[neg] = T[neg][:, [0, 2, 1, 3]]
+    mesh = TetMesh(pts, T, np.concatenate(treg), {1: "dentin", 2: "pulp"})
+    stack = ContourStack.from_arrays(zs, [[o * s, i * s] for s in sc], [["dentin", "pulp"]] * len(zs),
+                                     label_order=["dentin", "pulp"])
+    return mesh, stack
+
+
+@pytest.fixture(scope="module")
+def gentle():
+    mesh, stack = extruded()
+    out, rep = improve(mesh, stack)
+    return mesh, stack, out, rep
+
+
+def _stats(m):
+    q = tet_quality(m)["min_dihedral"]
+    return q.min(), np.percentile(q, 1)
+
+
+def test_hand_mesh_is_slice_exact_and_poor():
+    mesh, stack = extruded()
+    check_mesh(mesh)
+    assert verify(mesh, stack).passed
+    mn, p1 = _stats(mesh)
+    assert p1 < 25  # what there is to improve
+
+
+def test_targets_reached_with_geometry_kept(gentle):
+    mesh, stack, out, rep = gentle
+    check_mesh(out)
+    mn, p1 = _stats(out)
+    assert mn >= 10 and p1 >= 25, (mn, p1)
+    assert mn >= _stats(mesh)[0]  # never worse
+    assert rep.targets["reached"]
+    # Slice sections exact, manifold, no straddling: the reconstruction's own check.
+    v = verify(out, stack)
+    assert v.passed, v.summary()
+    g = kept_geometry(mesh, out, stack.z)
+    assert g["kept"] and g["old_points_kept"] == g["old_points"]
+    assert g["max_added_distance"] <= 1e-12 and g["max_plane_distance"] <= 1e-12
+    np.testing.assert_allclose(list(out.region_volumes().values()),
+                               list(mesh.region_volumes().values()), rtol=1e-12)
+    assert rep.verification["passed"]
+
+
+def test_boundary_point_set_only_grows_and_added_points_lie_on_old_faces(gentle):
+    mesh, stack, out, _ = gentle
+    old_s, new_s = mesh.surface(), out.surface()
+    old_pts = {tuple(x) for x in mesh.points[np.unique(old_s.faces)]}
+    new_pts = {tuple(x) for x in out.points[np.unique(new_s.faces)]}
+    assert old_pts <= new_pts
+    # Every added boundary point is on a cap (z = 0 or z = 0.2) inside the old cap polygon.
+    added = np.array(sorted(new_pts - old_pts))
+    if len(added):
+        assert np.isin(added[:, 2], [0.0, 0.2]).all()
+        r = np.linalg.norm(added[:, :2], axis=1)
+        scale = np.where(added[:, 2] == 0.0, 1.0, 0.9)
+        assert (r < scale * np.cos(np.pi / 96) + 1e-12).all()  # inside the inscribed circle
+    # Same surface as a point set: equal area and enclosed volume.
+    assert new_s.area == pytest.approx(old_s.area, rel=1e-12)
+    assert new_s.volume == pytest.approx(old_s.volume, rel=1e-12)
+
+
+def test_interface_kept(gentle):
+    mesh, stack, out, _ = gentle
+    from slicefem.meshing.patches import boundary_patches
+
+    a, b = boundary_patches(mesh)["dentin/pulp"], boundary_patches(out)["dentin/pulp"]
+
+    def area(m, f):
+        p = m.points[f]
+        return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+
+    assert area(out, b) == pytest.approx(area(mesh, a), rel=1e-12)
+    assert {tuple(x) for x in mesh.points[np.unique(a)]} <= {tuple(x) for x in out.points[np.unique(b)]}
+
+
+@pytest.mark.slow
+def test_thin_slabs_slivers_removed():
+    mesh, stack = extruded(z=(0.0, 0.05, 0.1), scale=(1.0, 0.99, 0.97), n_outer=48, n_inner=24)
+    mn0, _ = _stats(mesh)
+    out, rep = improve(mesh, stack)
+    mn, p1 = _stats(out)
+    assert mn > mn0 and mn >= 10, (mn0, mn, p1)
+    assert verify(out, stack).passed
+
+
+def test_wedge_bound_is_the_taper_angle():
+    # Radius 1 → 0.8 over dz = 0.1: the surface meets the slice plane at atan(0.1 / 0.2).
+    mesh, stack = extruded(z=(0.0, 0.1), scale=(1.0, 0.8), n_outer=48, n_inner=24)
+    b = geometric_bound(mesh, stack.z)
+    # The polygon's edge midpoints move by 0.2 cos(pi/48) per 0.1 of height.
+    assert b["min_wedge"] == pytest.approx(np.degrees(np.arctan2(0.1, 0.2 * np.cos(np.pi / 48))),
+                                           rel=1e-6)
+    # improve() cannot beat it and says so.
+    out, rep = improve(mesh, stack)
+    assert _stats(out)[0] <= b["min_wedge"] + 1e-9
+    assert rep.bound["min_wedge"] == pytest.approx(b["min_wedge"], rel=1e-6)
+
+
+def test_refuses_a_result_that_moves_the_boundary(monkeypatch):
+    mesh, stack = extruded()
+
+    def bad_mesher(P, F, pairs, ncell, cell_region, size, algorithm=1):
+        pts, tets, region = real(P, F, pairs, ncell, cell_region, size, algorithm)
+        pts = pts.copy()
+        i = int(np.argmax(np.linalg.norm(pts[:, :2], axis=1)))  # an outer boundary point
+        pts[i, :2] *= 1.01
+        return pts, tets, region
+
+    real = imp._mesh_gmsh
+    monkeypatch.setattr(imp, "_mesh_gmsh", bad_mesher)
+    out, rep = improve(mesh, stack, mesher="gmsh", max_steps=0)
+    assert out is mesh
+    assert not any(s["accepted"] for s in rep.steps)
+    assert "geometry not kept" in rep.steps[0]["reason"] or "verify failed" in rep.steps[0]["reason"]
+
+
+def test_kept_geometry_detects_a_moved_interface_point():
+    mesh, stack = extruded()
+    f, t0, t1 = constraint_faces(mesh, stack.z)
+    iface = f[(t1 >= 0) & (mesh.region[t0] != mesh.region[np.maximum(t1, 0)])]
+    p = mesh.points.copy()
+    p[iface[0, 0], :2] *= 1.001
+    moved = TetMesh(p, mesh.tets, mesh.region, mesh.region_names)
+    assert kept_geometry(mesh, mesh, stack.z)["kept"]
+    assert not kept_geometry(mesh, moved, stack.z)["kept"]
+
+
+def test_smoothing_moves_only_free_points_and_keeps_volumes_positive():
+    mesh, stack = extruded()
+    out, _ = improve(mesh, stack, max_steps=0)
+    fixed, planar = imp._movable(mesh, out, stack.z)
+    sm = smooth_interior(out, fixed, sweeps=3, planar=planar)
+    np.testing.assert_array_equal(sm.points[fixed], out.points[fixed])
+    np.testing.assert_array_equal(sm.points[planar, 2], out.points[planar, 2])
+    assert (sm.volumes > 0).all()
+    assert tet_quality(sm)["min_dihedral"].min() >= tet_quality(out)["min_dihedral"].min() - 1e-9
+
+
+@pytest.mark.slow
+def test_size_field_refines_where_asked():
+    mesh, stack = extruded()
+    fine = SizeField(0.5, (Refinement("region", 0.07, (), 2),))
+    a, _ = improve(mesh, stack)
+    b, rep = improve(mesh, stack, size=fine)
+    assert a is not mesh and b is not mesh
+    assert verify(b, stack).passed
+
+    def n_in(m, r):
+        return int((m.region == r).sum())
+
+    assert n_in(b, 2) > 1.8 * n_in(a, 2)
+    # Edge lengths in the pulp follow the size (within a mesher's slack).
+    e = b.points[b.tets[b.region == 2]][:, [0, 0, 0, 1, 1, 2]] - b.points[b.tets[b.region == 2]][:, [1, 2, 3, 2, 3, 3]]
+    assert np.median(np.linalg.norm(e, axis=2)) < 0.1
+
+
+def test_size_field_evaluation_and_parsing():
+    f = parse_size("1;point:0,0,0:0.1:0.5:2;plane:0,0,2,1:0.2", {"enamel": 1})
+    h = f(np.array([[0, 0, 0], [0.5, 0, 0], [1, 0, 0], [9, 9, 0.5], [9, 9, 3]], float))
+    np.testing.assert_allclose(h, [0.1, 0.1, 0.45, 0.2, 1.0])  # plane 2z = 1
+    g = parse_size("region:enamel:0.3", {"enamel": 1})
+    np.testing.assert_allclose(g(np.zeros((2, 3)), [1, 2]), [0.3, np.inf])
+    from slicefem._errors import InputError
+
+    with pytest.raises(InputError, match="unknown region"):
+        parse_size("region:bone:0.3", {"enamel": 1})
+    with pytest.raises(InputError, match="cannot read"):
+        parse_size("point:1,2:x")
+
+
+def test_tolerance_needs_stack():
+    mesh, _ = extruded()
+    from slicefem._errors import InputError
+
+    with pytest.raises(InputError, match="tolerance needs"):
+        improve(mesh, tolerance=0.01)
+
+
+def test_simplify_stack_deviation_within_tolerance():
+    from slicefem.meshing.improve import simplify_stack
+
+    z = [0.0, 1.0]
+    fine = [[_circle(5.0, 2000)], [_circle(5.0, 2000)]]
+    stack = ContourStack.from_arrays(z, fine)
+    new, dev = simplify_stack(stack, 0.01)
+    n_new = len(new.slices[0].loops[0])
+    # A chord of a circle of radius R deviates by R (1 - cos(pi/n)) <= tol.
+    assert n_new < 200 and dev <= 0.01
+    assert 5.0 * (1 - np.cos(np.pi / n_new)) <= 0.01 + 1e-12
