@@ -245,7 +245,8 @@ def set_camera(renderer, camera: ParallelCamera, bounds: NDArray) -> tuple[float
     return dist, 1e-3 * dist, 3.0 * dist
 
 
-def vtk_render_volume(layer: VolumeLayer | ImageVolume, tf=None, camera: ParallelCamera | None = None,
+def vtk_render_volume(layer: VolumeLayer | ImageVolume, tf=None,
+                      camera: ParallelCamera | None = None,
                       *, mapper: str = "auto", size: tuple[int, int] = (128, 128),
                       frames: int = 1, want_depth: bool = False,
                       **layer_kw) -> RenderedImage:

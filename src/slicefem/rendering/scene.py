@@ -30,7 +30,6 @@ from slicefem.mesh import TetMesh, TriSurface
 from slicefem.rendering import _vtk
 from slicefem.rendering.camera import ParallelCamera, orbit_camera
 from slicefem.rendering.dvr import (
-    VolumeLayer,
     _boxes_overlap,
     build_vtk_volume,
     choose_mapper,

@@ -255,7 +255,8 @@ class TransferFunction2D:
     @classmethod
     def from_regions(cls, tf: TransferFunction, regions: list[dict], *,
                      second_range: tuple[float, float], second: str = "gradient_magnitude",
-                     n_value: int = 256, n_second: int = 64, value_range=None) -> TransferFunction2D:
+                     n_value: int = 256, n_second: int = 64, value_range=None
+                     ) -> TransferFunction2D:
         """Colour by ``tf``; opacity from rectangular widgets, each a dict
         ``{"value": [lo, hi], "second": [lo, hi], "opacity": a, "color": [r, g, b]?}``
         (overlapping widgets take the maximum opacity; a widget colour overrides ``tf``'s)."""
