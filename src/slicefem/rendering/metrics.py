@@ -51,7 +51,7 @@ def psnr(a: ArrayLike, b: ArrayLike, data_range: float = 1.0) -> float:
     mse = float(np.mean((x - y) ** 2))
     if mse == 0.0:
         return float("inf")
-    return 10.0 * np.log10(data_range ** 2 / mse)
+    return float(10.0 * np.log10(data_range ** 2 / mse))
 
 
 def ssim(a: ArrayLike, b: ArrayLike, data_range: float = 1.0, sigma: float = 1.5) -> float:
