@@ -191,3 +191,16 @@ def test_supersampled_texture_approaches_post_classification():
     assert p2 > p1 + 3.0
     with pytest.raises(ValueError, match="supersample"):
         DVRTRenderer(v, tf, supersample=0)
+
+
+def test_padding_with_transparent_voxels_changes_nothing(vol):
+    # the texture polygons are cut from the box of visible texels: air around the object
+    # must not change the picture (same centre, so the same sampling planes)
+    from slicefem.volume import ImageVolume
+    pad = 6
+    big = ImageVolume(np.pad(vol.values, pad), vol.spacing, vol.origin - pad * vol.spacing)
+    tf = smooth_tf()
+    cam = orbit_camera(vol.bounds, 25, 35, size=(40, 40))
+    a = dvrt_render(vol, tf, cam, sample_distance=0.5)
+    b = dvrt_render(big, tf, cam, sample_distance=0.5)
+    assert max_abs_diff(a.rgba, b.rgba) < 1e-6

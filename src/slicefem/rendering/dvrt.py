@@ -12,7 +12,8 @@ Two stages, as in the seed:
    reflecting texel adds the diffuse and specular terms from the table.
 2. **Sampling.** Planes perpendicular to the view direction cut the bounding cube (side = the
    volume's diagonal) at the user's sample distance; each plane is sampled only inside its
-   *texture polygon* (the plane ∩ the texture's box), back to front, trilinearly, blending
+   *texture polygon* (the plane ∩ the box of the texture's visible texels), back to front,
+   trilinearly, blending
    into an RGBA image and setting a Z image to the plane depth wherever a sample has
    non-zero opacity. Parallel projection.
 
@@ -396,6 +397,16 @@ class DVRTRenderer:
         tex[..., :3] = rgb * a[..., None]
         tex[..., 3] = a
         self._tex = tex
+        # the box of visible texels, one texel wider (trilinear samples outside it are
+        # exactly transparent): the texture polygons are cut from this box
+        nz = np.nonzero(a > 0)
+        if nz[0].size:
+            lo = np.array([max(int(i.min()) - 1, 0) for i in nz])
+            hi = np.array([min(int(i.max()) + 1, n - 1) for i, n in zip(nz, a.shape)])
+            org = np.asarray(self.volume.origin, float)
+            self._visible = np.r_[org + lo * self._tex_spacing, org + hi * self._tex_spacing]
+        else:
+            self._visible = None
         self._tex_ok = True
         self.counters["textures"] += 1
         self.timings["texture"] = time.perf_counter() - t
@@ -435,7 +446,9 @@ class DVRTRenderer:
         polys = np.zeros((len(depths), 6, 2))
         npoly = np.zeros(len(depths), dtype=np.int64)
         for k, tk in enumerate(depths):
-            poly = texture_polygon(vol.bounds, camera.focal + tk * camera.direction,
+            if self._visible is None:
+                break
+            poly = texture_polygon(self._visible, camera.focal + tk * camera.direction,
                                    camera.direction)
             if len(poly) >= 3:
                 rel = poly - camera.focal
