@@ -153,7 +153,8 @@ def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[
 
 
 def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
-                 blocked: NDArray[np.bool_], max_rounds: int = 6) -> dict[str, int]:
+                 blocked: NDArray[np.bool_], anchor: NDArray[np.bool_] | None = None,
+                 max_rounds: int = 6) -> dict[str, int]:
     """Repair the rings of one layer in place.
 
     Parameters
@@ -165,6 +166,8 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
         Class of the piece's carrier per level.
     blocked : (R, m) bool
         Pieces that must never be added (inter-component, slivers).
+    anchor : (R, e) bool, optional
+        Edges to look at per level (those at a contour vertex); default all.
 
     Returns
     -------
@@ -179,6 +182,8 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
         for j in range(R):
             kept = level > j
             r = rings.runs(kept)
+            if anchor is not None:
+                r = np.where(anchor[j], r, 0)
             bad = np.flatnonzero(r > 1)
             if rnd == 0:
                 stats["broken"] += len(bad)
@@ -239,8 +244,8 @@ def _vertex_components(p_idx, s_idx, v, fk, n):  # noqa: ANN001, ANN202
 
 
 def repair_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], level: NDArray[np.int64],
-                    own: NDArray[np.int8], blocked: NDArray[np.bool_], upper: bool
-                    ) -> dict[str, int]:
+                    own: NDArray[np.int8], blocked: NDArray[np.bool_], upper: bool,
+                    contour: NDArray[np.bool_] | None = None) -> dict[str, int]:
     """R3: at each slice vertex, the kept pieces of one layer must be face-connected and
     so must the dropped ones (the link is then a disc).
 
@@ -259,6 +264,8 @@ def repair_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], level: NDArra
         Pieces that must never be added.
     upper : bool
         The layer: False for the lower pieces (vertices of slice k), True for the upper.
+    contour : (R, n) bool, optional
+        Contour vertices per level: only they are examined (default all).
     """
     from slicefem.meshing._classify import EXTERNAL, INTERNAL
 
@@ -278,14 +285,15 @@ def repair_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], level: NDArra
             p_idx, s_idx = np.nonzero(in_layer & sel_set[:, None])
             if len(p_idx) == 0:
                 continue
-            if not want:  # only vertices that have kept pieces matter
-                ok = has_kept[v[p_idx, s_idx]]
-                p_idx, s_idx = p_idx[ok], s_idx[ok]
-                if len(p_idx) == 0:
-                    continue
+            ok = has_kept[v[p_idx, s_idx]]  # only vertices that have kept pieces matter
+            if contour is not None:
+                ok &= contour[j, v[p_idx, s_idx]]
+            p_idx, s_idx = p_idx[ok], s_idx[ok]
+            if len(p_idx) == 0:
+                continue
             vert, comp = _vertex_components(p_idx, s_idx, v, fk, n)
-            pair = np.unique(np.c_[vert, comp], axis=0)
-            cnt = np.bincount(pair[:, 0], minlength=n)
+            pair = np.unique(vert * (int(comp.max()) + 1) + comp) // (int(comp.max()) + 1)
+            cnt = np.bincount(pair, minlength=n)
             bad = np.flatnonzero(cnt > 1)
             stats["pinched"] += len(bad)
             anchor_cls = INTERNAL if want else EXTERNAL

@@ -2,9 +2,9 @@
 
 For each slice: a conforming Delaunay triangulation (Shewchuk's Triangle, switches
 ``p`` + ``D``, never moving an input point) that contains every contour edge, possibly
-split into sub-edges; quality interior points (``q`` + a per-face area bound); a coarse
-exterior frame of void points, rotated from slice to slice so that xy positions never
-repeat; and, in a second pass, *void points* taken from the neighbour slices (the
+split into sub-edges; interior Steiner points (a jittered hexagonal grid at the target
+spacing, or Triangle's quality refinement ``q`` + area bound); a coarse exterior frame of
+void points, rotated from slice to slice so that xy positions never repeat; and, in a second pass, *void points* taken from the neighbour slices (the
 circumcentres of the neighbour's in-domain triangles that fall outside this slice's
 regions, spec Step 1b-3): they give a region with no partner a mid-slab end instead of
 a zero-volume sheet or a terrace.
@@ -87,12 +87,49 @@ def _frame(stack: ContourStack, k: int, spacing: float) -> NDArray[np.float64]:
     return centre + radius * np.c_[np.cos(t), np.sin(t)]
 
 
+def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
+                 ) -> NDArray[np.float64]:
+    """Jittered hexagonal grid of Steiner points: spacing ``spacing`` inside the contours'
+    bounding box (regions, holes and gaps alike), ``3 * spacing`` further out inside the
+    frame; none closer than ``spacing / 2`` to a contour. Rotated, shifted and jittered
+    per slice so that no xy position repeats from slice to slice."""
+    rng = np.random.default_rng([JITTER_SEED, k])
+    pts = np.concatenate(sl.loops)
+    lo, hi = pts.min(0), pts.max(0)
+    out = []
+    for step, (a, b) in ((spacing, (lo - spacing, hi + spacing)),
+                         (3.0 * spacing, (frame.min(0), frame.max(0)))):
+        dy = step * np.sqrt(3.0) / 2.0
+        ny = int(np.ceil((b[1] - a[1]) / dy)) + 1
+        nx = int(np.ceil((b[0] - a[0]) / step)) + 1
+        if nx * ny > 4_000_000:
+            raise ValueError(f"interior spacing {spacing:g} is too small for the slice extent")
+        off = rng.uniform(0, 1, 2)
+        iy, ix = np.mgrid[0:ny, 0:nx]
+        x = a[0] + (ix + 0.5 * (iy % 2) + off[0]) * step
+        y = a[1] + (iy + off[1]) * dy
+        g = np.c_[x.ravel(), y.ravel()]
+        g += rng.uniform(-JITTER, JITTER, g.shape) * step
+        if step > spacing:  # coarse ring: outside the fine box only
+            inner = np.all((g > lo - spacing) & (g < hi + spacing), axis=1)
+            g = g[~inner]
+        out.append(g)
+    g = np.concatenate(out)
+    inside_frame = shapely.contains_xy(shapely.Polygon(frame), g[:, 0], g[:, 1])
+    g = g[inside_frame]
+    g = g[_contour_distance(sl, g, spacing) >= 0.5 * spacing]
+    # away from the frame too
+    d2 = shapely.distance(shapely.points(g), shapely.LinearRing(frame))
+    return g[d2 >= 0.5 * spacing]
+
+
 def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float64],
-                 spacing: float, k: int = 0) -> SlicePoints:
+                 spacing: float, k: int = 0, quality: bool = False) -> SlicePoints:
     loops = sl.loops
     n_c = np.array([len(lp) for lp in loops], dtype=np.int64)
     start = np.r_[0, np.cumsum(n_c)[:-1]]
-    xy = np.concatenate([*loops, frame, extra.reshape(-1, 2)])
+    grid = np.empty((0, 2)) if quality else _grid_points(sl, frame, spacing, k)
+    xy = np.concatenate([*loops, frame, extra.reshape(-1, 2), grid])
     seg = []
     marker = []
     for c, (s0, n) in enumerate(zip(start, n_c)):
@@ -103,8 +140,8 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
     i = np.arange(len(frame))
     seg.append(np.c_[f0 + i, f0 + (i + 1) % len(frame)])
     marker.append(np.ones(len(frame), dtype=np.int64))
-    # One seed per face (inside contour c, outside its children) with its fill and an
-    # area bound; the exterior (fill 0) is left to the quality bound alone.
+    # One seed per face (inside contour c, outside its children) with its fill (and an
+    # area bound in quality mode); the exterior has fill 0.
     area_in = np.sqrt(3.0) / 4.0 * spacing**2
     regions = []
     for c in range(sl.n_loops):
@@ -119,32 +156,34 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
         "segment_markers": np.concatenate(marker)[:, None],
         "regions": np.array(regions, dtype=np.float64),
     }
-    out = triangle.triangulate(pslg, f"pDq{MIN_ANGLE}aAQ")
+    out = triangle.triangulate(pslg, f"pDq{MIN_ANGLE}aAQ" if quality else "pDAQ")
     v = np.asarray(out["vertices"], dtype=np.float64)
     if not np.array_equal(v[: len(xy)], xy):
         raise RuntimeError("Triangle moved an input vertex")  # pragma: no cover
-    # Jitter the free Steiner points (never an input vertex, never a point on a contour):
-    # Triangle's refinement of regular contours places interior points radially aligned
-    # with the neighbour's contour vertices, which gives near-flat slab tets. Then
-    # triangulate again (conforming Delaunay, no refinement) so that every contour
-    # sub-edge is a Delaunay edge of the jittered set (Triangle splits encroached ones).
-    vm = np.asarray(out["vertex_markers"]).ravel()
-    free = np.flatnonzero(vm[len(xy):] == 0) + len(xy)
-    if len(free):
-        rng = np.random.default_rng([JITTER_SEED, k])
-        v = v.copy()
-        v[free] += rng.uniform(-JITTER, JITTER, (len(free), 2)) * spacing
-        pslg2 = {
-            "vertices": v,
-            "segments": np.asarray(out["segments"], dtype=np.int64),
-            "segment_markers": np.asarray(out["segment_markers"], dtype=np.int64).reshape(-1, 1),
-            "regions": pslg["regions"],
-        }
-        out = triangle.triangulate(pslg2, "pDAQ")
-        v2 = np.asarray(out["vertices"], dtype=np.float64)
-        if not np.array_equal(v2[: len(v)], v):
-            raise RuntimeError("Triangle moved an input vertex")  # pragma: no cover
-        v = v2
+    if quality:
+        # Jitter the free Steiner points (never an input vertex, never a point on a
+        # contour): Triangle's refinement of regular contours places interior points
+        # radially aligned with the neighbour's contour vertices, which gives near-flat
+        # slab tets. Then triangulate again (conforming Delaunay, no refinement) so that
+        # every contour sub-edge is a Delaunay edge of the jittered set.
+        vm = np.asarray(out["vertex_markers"]).ravel()
+        free = np.flatnonzero(vm[len(xy):] == 0) + len(xy)
+        if len(free):
+            rng = np.random.default_rng([JITTER_SEED, k])
+            v = v.copy()
+            v[free] += rng.uniform(-JITTER, JITTER, (len(free), 2)) * spacing
+            pslg2 = {
+                "vertices": v,
+                "segments": np.asarray(out["segments"], dtype=np.int64),
+                "segment_markers": np.asarray(out["segment_markers"],
+                                              dtype=np.int64).reshape(-1, 1),
+                "regions": pslg["regions"],
+            }
+            out = triangle.triangulate(pslg2, "pDAQ")
+            v2 = np.asarray(out["vertices"], dtype=np.float64)
+            if not np.array_equal(v2[: len(v)], v):
+                raise RuntimeError("Triangle moved an input vertex")  # pragma: no cover
+            v = v2
     segs = np.asarray(out["segments"], dtype=np.int64)
     mk = np.asarray(out["segment_markers"], dtype=np.int64).ravel()
     on_contour = mk >= 2
@@ -158,47 +197,46 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
     )
 
 
-def _void_points(donor: SlicePoints, target: Slice, spacing: float) -> NDArray[np.float64]:
-    """Circumcentres of ``donor``'s in-domain triangles lying outside ``target``'s
-    regions, at least ``spacing / 2`` from its contours, thinned to one per cell of a
-    ``spacing / 2`` grid (deterministic)."""
+def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
+    """Distance from points ``q`` to the contours of ``sl`` (edges sampled at
+    ``spacing / 4``; exact to within that)."""
+    from scipy.spatial import cKDTree
+
+    dense = []
+    for lp in sl.loops:
+        nxt = np.roll(lp, -1, axis=0)
+        n = np.maximum(1, np.ceil(np.linalg.norm(nxt - lp, axis=1) / (0.25 * spacing))).astype(int)
+        t = np.concatenate([np.arange(m) / m for m in n])
+        i = np.repeat(np.arange(len(lp)), n)
+        dense.append(lp[i] + t[:, None] * (nxt[i] - lp[i]))
+    d, _ = cKDTree(np.concatenate(dense)).query(q, k=1)
+    return d
+
+
+def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing: float
+                 ) -> NDArray[np.float64]:
+    """Circumcentres of ``donor``'s in-domain triangles that lie inside the donor's
+    solid but outside ``target``'s, at least ``spacing / 2`` from its contours, thinned
+    to one per cell of a ``spacing / 2`` grid (deterministic)."""
+    from slicefem.meshing._classify import circumcentres
+
     tri = donor.tri[donor.tri_fill > 0]
     if len(tri) == 0:
         return np.empty((0, 2))
-    p = donor.xy[tri]
-    a, b, c = p[:, 0], p[:, 1], p[:, 2]
-    ba, ca = b - a, c - a
-    d = 2.0 * (ba[:, 0] * ca[:, 1] - ba[:, 1] * ca[:, 0])
-    ok = np.abs(d) > 0
-    ba, ca, a, d = ba[ok], ca[ok], a[ok], d[ok]
-    b2, c2 = (ba**2).sum(1), (ca**2).sum(1)
-    cc = a + np.c_[(ca[:, 1] * b2 - ba[:, 1] * c2) / d, (ba[:, 0] * c2 - ca[:, 0] * b2) / d]
+    cc = circumcentres(donor.xy[tri])
+    cc = cc[np.isfinite(cc).all(1)]
+    cc = cc[(donor_slice.region_at(cc[:, 0], cc[:, 1]) > 0)
+            & (target.region_at(cc[:, 0], cc[:, 1]) == 0)]
     if len(cc) == 0:
         return cc
-    solid = shapely.union_all([shapely.Polygon(lp) for lp, par in zip(target.loops, target.parent)
-                               if par < 0])
-    inside_any = shapely.contains_xy(solid, cc[:, 0], cc[:, 1]) if not solid.is_empty else \
-        np.zeros(len(cc), bool)
-    # Inside an outer contour of the target: only points in its void faces (holes) qualify.
-    keep = ~inside_any
-    if inside_any.any():
-        fill = target.region_at(cc[inside_any, 0], cc[inside_any, 1])
-        keep[np.flatnonzero(inside_any)[fill == 0]] = True
-    cc = cc[keep]
-    if len(cc) == 0:
-        return cc
-    rings = shapely.MultiLineString([np.r_[lp, lp[:1]] for lp in target.loops])
-    dist = shapely.distance(shapely.points(cc), rings)
-    cc = cc[dist >= 0.5 * spacing]
-    # Also keep away from the donor's own points projected (identical xy is legal but
-    # degenerate) — circumcentres are never donor vertices, so only thin here.
+    cc = cc[_contour_distance(target, cc, spacing) >= 0.5 * spacing]
     cell = np.floor(cc / (0.5 * spacing)).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
     return cc[np.sort(first)]
 
 
 def slice_point_sets(stack: ContourStack, *, size: float | None = None,
-                     void_points: bool = True) -> list[SlicePoints]:
+                     void_points: bool = True, quality: bool = False) -> list[SlicePoints]:
     """Point sets of every slice (spec Step 1a–1c).
 
     Parameters
@@ -208,6 +246,10 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
         Interior spacing; default max(local slab height, median contour edge length).
     void_points : bool, default: True
         Add the neighbours' circumcentres outside this slice's regions (Step 1b-3).
+    quality : bool, default: False
+        Interior points from Triangle's quality refinement (``-q25 -a``) instead of a
+        jittered hexagonal grid. Better-shaped triangles, but the refinement grades
+        from the contour spacing to ``size`` and adds several times more points.
 
     Returns
     -------
@@ -215,13 +257,13 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
     """
     spacing = _spacing(stack, size)
     frames = [_frame(stack, k, spacing[k]) for k in range(stack.n_slices)]
-    first = [_triangulate(sl, frames[k], np.empty((0, 2)), spacing[k], k)
+    first = [_triangulate(sl, frames[k], np.empty((0, 2)), spacing[k], k, quality)
              for k, sl in enumerate(stack.slices)]
     if not void_points or stack.n_slices < 2:
         return first
     out = []
     for k, sl in enumerate(stack.slices):
-        extra = [_void_points(first[j], sl, spacing[k]) for j in (k - 1, k + 1)
+        extra = [_void_points(first[j], stack.slices[j], sl, spacing[k]) for j in (k - 1, k + 1)
                  if 0 <= j < stack.n_slices]
         extra = np.concatenate(extra) if extra else np.empty((0, 2))
         if len(extra):
@@ -229,7 +271,7 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
             cell = np.floor(extra / (0.5 * spacing[k])).astype(np.int64)
             _, keep = np.unique(cell, axis=0, return_index=True)
             extra = extra[np.sort(keep)]
-            out.append(_triangulate(sl, frames[k], extra, spacing[k], k))
+            out.append(_triangulate(sl, frames[k], extra, spacing[k], k, quality))
         else:
             out.append(first[k])
     return out

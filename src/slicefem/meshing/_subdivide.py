@@ -132,7 +132,11 @@ def pieces(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64]
         else:
             st = sl.copy()
             par = i
-        det = np.linalg.det(_BARY[typ][st])
+        # sign of the barycentric determinant, computed once per distinct slot tuple
+        code = ((st[:, 0] * 8 + st[:, 1]) * 8 + st[:, 2]) * 8 + st[:, 3]
+        uc, inv = np.unique(code, return_inverse=True)
+        us = np.c_[uc // 512, uc // 64 % 8, uc // 8 % 8, uc % 8]
+        det = np.linalg.det(_BARY[typ][us])[inv.reshape(-1)]
         flip = (det < 0) ^ parity[par]
         st[flip] = st[flip][:, [1, 0, 2, 3]]
         out_t.append(np.take_along_axis(X[par], st, axis=1))

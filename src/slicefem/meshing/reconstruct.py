@@ -370,7 +370,8 @@ def reconstruct(
         n_peel = int((flat & ~(lower[0] | upper[0])).sum())
         level_lower = lower.sum(0)
         level_upper = upper.sum(0)
-        rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked)
+        rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
+                      np.concatenate([CA.vert_cls, CB.vert_cls], axis=1))
         lower, upper = level_lower > 0, level_upper > 0
         n_flat_kept = int((flat & (lower | upper)).sum())
         t_classify += time.perf_counter() - tc
@@ -456,22 +457,44 @@ def reconstruct(
     return Reconstruction(mesh, report, verification)
 
 
-def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, rounds=4):  # noqa: ANN001, ANN202
+def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, rounds=4):  # noqa: ANN001, ANN202
     """Repairs R1 (fans around contour edges), R2 (rings around cross edges) and R3
-    (pieces at a slice vertex face-connected), on free pieces, until nothing changes."""
-    rings = Rings(kind, v, odd)
-    fans_l = Rings(kind, v, odd, LOWER_EDGES)
-    fans_u = Rings(kind, v, odd, UPPER_EDGES)
+    (pieces at a slice vertex face-connected), on free pieces, until nothing changes.
+
+    Only the band of parents touching a contour vertex (of some level) can need a
+    repair: elsewhere every piece is fixed. ``vcls`` is the (R, n) vertex class table of
+    the slab's vertices."""
+    contour = vcls == CONTOUR
+    band = np.flatnonzero(contour.any(0)[v].any(1))
     out = {"rings_broken": 0, "rings_fixed": 0, "rings_left": 0, "pinched_vertices": 0,
            "vertices_fixed": 0, "vertices_left": 0}
+    if len(band) == 0:
+        return out
+    kb, vb, ob = kind[band], v[band], odd[band]
+    lo, up = level_lower[band], level_upper[band]
+    c1b, c2b, bb = c1[:, band], c2[:, band], blocked[:, band]
+    rings = Rings(kb, vb, ob)
+    fans_l = Rings(kb, vb, ob, LOWER_EDGES)
+    fans_u = Rings(kb, vb, ob, UPPER_EDGES)
+
+    def anchors(r, both):  # noqa: ANN001, ANN202
+        a, b = r.edge_keys // r.n, r.edge_keys % r.n
+        if both == "a":
+            return contour[:, a]
+        if both == "b":
+            return contour[:, b]
+        return contour[:, a] & contour[:, b]
+
+    an_rl, an_ru = anchors(rings, "a"), anchors(rings, "b")
+    an_fl, an_fu = anchors(fans_l, "ab"), anchors(fans_u, "ab")
     for rnd in range(rounds):
-        before = (level_lower.copy(), level_upper.copy())
-        stats = [repair_rings(fans_l, level_lower, c1, blocked),
-                 repair_rings(fans_u, level_upper, c2, blocked),
-                 repair_rings(rings, level_lower, c1, blocked),
-                 repair_rings(rings, level_upper, c2, blocked)]
-        vstats = [repair_vertices(kind, v, level_lower, c1, blocked, upper=False),
-                  repair_vertices(kind, v, level_upper, c2, blocked, upper=True)]
+        before = (lo.copy(), up.copy())
+        stats = [repair_rings(fans_l, lo, c1b, bb, an_fl),
+                 repair_rings(fans_u, up, c2b, bb, an_fu),
+                 repair_rings(rings, lo, c1b, bb, an_rl),
+                 repair_rings(rings, up, c2b, bb, an_ru)]
+        vstats = [repair_vertices(kb, vb, lo, c1b, bb, upper=False, contour=contour),
+                  repair_vertices(kb, vb, up, c2b, bb, upper=True, contour=contour)]
         if rnd == 0:
             out["rings_broken"] = sum(s_["broken"] for s_ in stats)
             out["pinched_vertices"] = sum(s_["pinched"] for s_ in vstats)
@@ -479,8 +502,10 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, rounds=4): 
         out["vertices_fixed"] += sum(s_["fixed"] for s_ in vstats)
         out["rings_left"] = sum(s_["left"] for s_ in stats)
         out["vertices_left"] = sum(s_["left"] for s_ in vstats)
-        if np.array_equal(before[0], level_lower) and np.array_equal(before[1], level_upper):
+        if np.array_equal(before[0], lo) and np.array_equal(before[1], up):
             break
+    level_lower[band] = lo
+    level_upper[band] = up
     return out
 
 
