@@ -13,6 +13,8 @@ from slicefem.phantoms import _integrated_volumes
 from slicefem.volume import ImageVolume
 
 ALL = phantoms.NAMES
+SPECS = [(n, {}) for n in ALL] + [("tooth", {"support": True})]
+SPEC_IDS = [*ALL, "tooth_support"]
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +22,9 @@ def tooth():
     return phantoms.get("tooth")
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_stack_is_valid_and_areas_converge_at_second_order(name):
-    p = phantoms.get(name)
+@pytest.mark.parametrize(("name", "kw"), SPECS, ids=SPEC_IDS)
+def test_stack_is_valid_and_areas_converge_at_second_order(name, kw):
+    p = phantoms.get(name, **kw)
     coarse, fine = p.stack(points_per_contour=64), p.stack(points_per_contour=256)
     assert isinstance(coarse, ContourStack) and coarse.labels == p.labels
     exact = np.array([p.slice_areas(z) for z in coarse.z])
@@ -44,9 +46,9 @@ def test_integrated_volume_matches_closed_form(name):
     np.testing.assert_allclose(integrated, list(closed.values()), rtol=1e-10)
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_region_at_agrees_with_the_contours_away_from_the_boundary(name, rng):
-    p = phantoms.get(name)
+@pytest.mark.parametrize(("name", "kw"), SPECS, ids=SPEC_IDS)
+def test_region_at_agrees_with_the_contours_away_from_the_boundary(name, kw, rng):
+    p = phantoms.get(name, **kw)
     k = 256
     st = p.stack(points_per_contour=k)
     b = p.bounds
@@ -87,6 +89,34 @@ def test_tooth_topology(tooth):
             if lab == "dentin":
                 assert (par < 0) == ("enamel" not in s.labels)
             assert int(s.fill[c]) == tooth.labels.index(lab) + 1
+
+
+def test_tooth_support_adds_pdl_and_bone_around_the_roots(tooth):
+    sup = phantoms.get("tooth", support=True)
+    assert sup.labels == ("enamel", "dentin", "pulp", "pdl", "bone")  # ids 1-3 unchanged
+    for lab in tooth.labels:  # the tooth itself is the same solid
+        assert sup.volumes[lab] == pytest.approx(tooth.volumes[lab], rel=1e-9)
+    st = sup.stack()
+    geo = sup._geo
+    for s in st.slices:
+        for c, lab in enumerate(s.labels):
+            par = s.labels[s.parent[c]] if s.parent[c] >= 0 else None
+            if lab == "dentin" and s.z < geo.Z_CREST:
+                assert par == "pdl"  # every root section sits in its PDL sleeve
+            if lab == "pdl":
+                assert par == "bone"
+    # the PDL sleeve at mid-root height, along y through the root axis: from the root
+    # surface AY_F g(z / Z_F) to (AY_F + 0.2) g((z + 0.2) / (Z_F + 0.2)), about 0.2 mm
+    y = np.linspace(0, 6, 60001)
+    r = sup.region_at(np.full_like(y, geo._c(5.0)), y, np.full_like(y, 5.0))
+    pdl = y[r == 4]
+    inner = geo.AY_F * geo._g(5.0 / geo.Z_F)
+    outer = (geo.AY_F + 0.2) * geo._g(5.2 / (geo.Z_F + 0.2))
+    assert pdl.min() == pytest.approx(inner, abs=1e-4) and pdl.max() == pytest.approx(
+        outer, abs=1e-4)
+    assert 0.15 < outer - inner < 0.25
+    ct = sup.ct_volume(0.5)
+    assert ct.meta["hu"]["bone"] == 1000.0
 
 
 def test_tooth_size_and_point_budget(tooth):

@@ -11,7 +11,9 @@ section areas (:meth:`Phantom.slice_areas`) and volumes of the continuous solid
 name                      what
 ========================  ====================================================================
 ``tooth``                 molar, labels enamel ⊃ dentin ⊃ pulp; two roots merging into the
-                          crown, pulp chamber splitting into two canals closed before the apices
+                          crown, pulp chamber splitting into two canals closed before the apices;
+                          ``support=True`` adds "pdl" (0.2 mm around the roots) and "bone" (a
+                          block up to the alveolar crest 1.25 mm below the enamel)
 ``cylinder``              radius ``radius``, height ``height``
 ``cone``                  base ``radius`` at z=0, apex at ``height``
 ``sphere``                radius ``radius`` centred at the origin
@@ -161,7 +163,7 @@ def _star_radius(blobs: Sequence[_Blob], z: float, p, theta: NDArray) -> NDArray
     return np.max([b.exit(z, p, theta) for b in blobs], axis=0)
 
 
-def _star_area(blobs: Sequence[_Blob], z: float, p, n_grid: int = 1024) -> float:
+def _star_area(blobs: Sequence[_Blob], z: float, p, n_grid: int = 512) -> float:
     """Area of the union of convex blobs that all contain ``p``."""
     if len(blobs) == 1:
         return blobs[0].area(z)
@@ -499,9 +501,11 @@ class _Tooth(_LayeredGeometry):
     BX_C, BY_C, BX_M, BY_M, N_BODY = 4.25, 3.95, 5.3, 4.7, 2.6  # crown cervical / maximal
     T_C, T_H = 0.25, 1.1  # enamel thickness at the CEJ and at the bulge
     PAX, PAY, CHX, CHY = 0.45, 1.0, 2.2, 1.8  # canal and chamber semi-axes
+    # support (support=True): PDL thickness, alveolar crest, bone block (n=4 superellipse)
+    PDL, Z_CREST, Z_BONE, BONE_X, BONE_Y, N_BONE = 0.2, 11.15, -1.95, 6.45, 5.45, 4.0
 
-    def __init__(self) -> None:
-        self.z_range = (0.0, self.Z_TOP)
+    def __init__(self, support: bool = False) -> None:
+        self.z_range = (self.Z_BONE if support else 0.0, self.Z_TOP)
         left, right = self._root(-1.0), self._root(1.0)
         body_low = _Blob(self._body(lambda z: z <= self.Z_CEJ), self.N_BODY)
         body_high = _Blob(self._body(lambda z: z > self.Z_CEJ), self.N_BODY)
@@ -531,13 +535,66 @@ class _Tooth(_LayeredGeometry):
                 return [_Component((cl, cr), origin)]
             return [_Component((cr,))]
 
-        self.layers = (
+        layers = [
             _Layer("enamel", (body_high,), enamel),
             _Layer("dentin", (left, right, body_low, dej), dentin),
             _Layer("pulp", (cl, cr), pulp),
-        )
+        ]
         self.events = (self.Z_F, self.z_ps, self.Z_CEJ)
         self.breaks = (self.Z_CE, self.Z_CH, self.Z_PT, self.Z_H, self.Z_DT)
+        if support:
+            self.labels = ("enamel", "dentin", "pulp", "pdl", "bone")
+            layers = [*self._support_layers(), *layers]
+            self.events = (*self.events, self.z_fp, self.Z_CREST)
+            self.breaks = (*self.breaks, -self.PDL, 0.0)
+        self.layers = tuple(layers)
+
+    def _support_layers(self) -> list[_Layer]:
+        """Bone block from Z_BONE to the crest, holding a PDL layer around the roots."""
+        d = self.PDL
+
+        def pdl_root(sign):
+            def params(z):
+                z = np.asarray(z, dtype=np.float64)
+                g = self._g((z + d) / (self.Z_F + d))
+                on = (z > -d) & (z <= self.Z_CREST)
+                return sign * self._c(z), np.zeros_like(z), \
+                    np.where(on, (self.AX_F + d) * g, 0.0), np.where(on, (self.AY_F + d) * g, 0.0)
+
+            return _ellipse(params)
+
+        def pdl_body(z):
+            z = np.asarray(z, dtype=np.float64)
+            bx, by = self._body_axes(z)
+            on = (z > self.Z_F) & (z <= self.Z_CREST)
+            return np.zeros_like(z), np.zeros_like(z), np.where(on, bx + d, 0.0), \
+                np.where(on, by + d, 0.0)
+
+        def bone_params(z):
+            z = np.asarray(z, dtype=np.float64)
+            on = (z > self.Z_BONE) & (z <= self.Z_CREST)
+            return np.zeros_like(z), np.zeros_like(z), np.where(on, self.BONE_X, 0.0), \
+                np.where(on, self.BONE_Y, 0.0)
+
+        pl, pr = pdl_root(-1.0), pdl_root(1.0)
+        pb = _Blob(pdl_body, self.N_BODY)
+        bone = _Blob(bone_params, self.N_BONE)
+        from scipy.optimize import brentq
+
+        def gap(z):
+            _, _, a, _ = pr.at(z)
+            return self._c(z) - a
+
+        self.z_fp = float(brentq(gap, 1.0, self.Z_F, xtol=1e-14))  # PDL sleeves merge
+
+        def pdl(z):
+            if z <= -d or z > self.Z_CREST:
+                return []
+            if z < self.z_fp:
+                return [_Component((pl,)), _Component((pr,))]
+            return [_Component((pl, pr, pb), (0.0, 0.0))]
+
+        return [_Layer("bone", (bone,), _single(bone)), _Layer("pdl", (pl, pr, pb), pdl)]
 
     # -- profiles (vectorised in z) ---------------------------------------------------
     @staticmethod
@@ -668,7 +725,7 @@ def _kinks(geo: _Geometry, a: float, b: float, n_scan: int = 64) -> list[float]:
     for i in range(len(zs) - 1):
         if sig[i] != sig[i + 1]:
             lo, hi, s_lo = float(zs[i]), float(zs[i + 1]), sig[i]
-            for _ in range(40):
+            for _ in range(34):
                 mid = 0.5 * (lo + hi)
                 if _switch_signature(geo, mid) == s_lo:
                     lo = mid

@@ -61,6 +61,14 @@ def test_phantom_label_volume_then_info(tmp_path, capsys, suffix):
     assert list(s["labels"]) == ["solid"] and s["spacing"]["median"] == pytest.approx(0.5)
 
 
+def test_phantom_support(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    assert main(["phantom", "tooth", "--support", "-o", str(out)]) == 0
+    assert read_contours(out).labels == ("enamel", "dentin", "pulp", "pdl", "bone")
+    assert main(["phantom", "sphere", "--support", "-o", str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()
+
+
 def test_phantom_ct_volume(tmp_path):
     out = tmp_path / "ct.nrrd"
     assert main(["phantom", "tooth", "-o", str(out), "--volume", "ct", "--spacing", "0.5"]) == 0

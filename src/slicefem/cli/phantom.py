@@ -14,6 +14,7 @@ EPILOG = """examples:
   slicefem phantom torus_standing -o torus.json --spacing 0.25 --size 2
   slicefem phantom tooth -o tooth_labels.nii.gz --spacing 0.2   # label volume
   slicefem phantom tooth -o tooth_ct.nrrd --volume ct --spacing 0.3
+  slicefem phantom tooth --support -o tooth_pdl_bone.json    # + pdl and bone labels
 
 names: tooth, cylinder, cone, sphere, hollow_cylinder, y_branch, torus_lying,
 torus_standing. Volume outputs: .nii .nii.gz .nrrd .mha .mhd .vti .npy (--spacing is then
@@ -31,6 +32,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=float, default=1.0, help="scale of every length (default 1)")
     p.add_argument("--volume", choices=("labels", "ct"), help="volume kind for volume outputs "
                    "(default labels)")
+    p.add_argument("--support", action="store_true",
+                   help="tooth only: add a 0.2 mm PDL layer and an alveolar bone block")
     p.add_argument("--noise", type=float, default=20.0, help="CT noise standard deviation")
     p.add_argument("--seed", type=int, default=0, help="CT noise seed")
 
@@ -50,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--spacing must be positive; got {args.spacing}")
     if args.points is not None and args.points < 3:
         raise InputError(f"--points must be at least 3; got {args.points}")
-    ph = phantoms.get(args.name, size=args.size)
+    if args.support and args.name != "tooth":
+        raise InputError("--support applies to the tooth phantom only")
+    ph = phantoms.get(args.name, size=args.size, **({"support": True} if args.support else {}))
     if suf == ".json":
         if args.volume:
             raise InputError("--volume applies to volume outputs, not .json")
