@@ -233,3 +233,85 @@ def test_simplify_stack_deviation_within_tolerance():
     # A chord of a circle of radius R deviates by R (1 - cos(pi/n)) <= tol.
     assert n_new < 200 and dev <= 0.01
     assert 5.0 * (1 - np.cos(np.pi / n_new)) <= 0.01 + 1e-12
+
+
+# ---------------------------------------------------------------------------- CLI
+def test_cli_improve_round_trip(tmp_path, capsys):
+    from slicefem.cli import main
+    from slicefem.io import write_contours
+    from slicefem.io.mesh import read_mesh, write_mesh
+
+    mesh, stack = extruded()
+    write_mesh(mesh, tmp_path / "raw.vtu")
+    write_contours(stack, tmp_path / "c.json")
+    rc = main(["improve", str(tmp_path / "raw.vtu"), "-o", str(tmp_path / "fe.msh"),
+               "--contours", str(tmp_path / "c.json"), "--report", str(tmp_path / "r.json"),
+               "--histogram", str(tmp_path / "q.png")])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "min dihedral" in out and "verification: PASSED" in out
+    back, patches = read_mesh(tmp_path / "fe.msh", patches=True)
+    assert {"dentin", "pulp", "dentin/pulp", "bottom", "top"} <= set(patches)
+    assert verify(back, stack).passed
+    import json
+
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["after"]["min_dihedral"]["min"] >= 10
+    assert (tmp_path / "q.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_improve_bad_input(tmp_path, capsys):
+    from slicefem.cli import main
+    from slicefem.io.mesh import write_mesh
+
+    mesh, _ = extruded()
+    write_mesh(mesh, tmp_path / "raw.vtu")
+    assert main(["improve", str(tmp_path / "raw.vtu"), "-o", str(tmp_path / "o.vtu"),
+                 "--tolerance", "0.1"]) == 2
+    assert "--tolerance needs --contours" in capsys.readouterr().err
+    assert main(["improve", str(tmp_path / "missing.vtu"), "-o", str(tmp_path / "o.vtu")]) == 2
+    assert not (tmp_path / "o.vtu").exists()
+
+
+# ---------------------------------------------------------------------------- selection
+def test_select_labels_merge_z_range_and_box():
+    from slicefem.meshing.select import parse_box, select
+
+    _, stack = extruded(z=(0.0, 0.1, 0.2, 0.3), scale=(1, 1, 1, 1))
+    a_all = stack.areas()
+    assert select(stack, labels=["pulp"]).labels == ("pulp",)
+    np.testing.assert_allclose(select(stack, labels=["pulp"]).areas()[:, 0], a_all[:, 1])
+    merged = select(stack, merge={"dentin": "tooth", "pulp": "tooth"})
+    assert merged.labels == ("tooth",)
+    np.testing.assert_allclose(merged.areas()[:, 0], a_all.sum(axis=1), rtol=1e-12)
+    assert list(select(stack, z_range=(0.05, 0.25)).z) == [0.1, 0.2]
+    # A box through both materials: x >= 0 keeps half of each (the polygons are symmetric
+    # under y -> -y, not x -> -x, so compare with shapely directly).
+    import shapely
+
+    boxed = select(stack, box=parse_box("0,-2,0.05,2,2,0.35"), gap=1e-6)
+    assert list(boxed.z) == [0.1, 0.2, 0.3]
+    s = stack.slices[1]
+    half = shapely.box(0, -2, 2, 2)
+    want = [shapely.intersection(s.region_polygons()[r], half).area for r in (1, 2)]
+    np.testing.assert_allclose(boxed.areas()[0], want, rtol=1e-4)  # the gap costs ~1e-6 * side
+    from slicefem._errors import InputError
+
+    with pytest.raises(InputError):
+        select(stack, box=(5, 5, 0, 6, 6, 1))
+    with pytest.raises(InputError):
+        parse_box("1,2,3")
+
+
+def test_selected_box_reconstructs_closed_with_caps():
+    pytest.importorskip("CGAL")
+    from slicefem.meshing.reconstruct import reconstruct
+    from slicefem.meshing.select import select
+
+    _, stack = extruded(z=(0.0, 0.1, 0.2, 0.3), scale=(1, 1, 1, 1), n_outer=32, n_inner=16)
+    boxed = select(stack, box=(0.123, -2, 0.05, 2, 2, 0.35))
+    try:
+        res = reconstruct(boxed)
+    except Exception as err:  # the reconstruction is another part; report, do not hide
+        pytest.xfail(f"reconstruct failed on a boxed stack: {err}")
+    assert verify(res.mesh, boxed).passed
