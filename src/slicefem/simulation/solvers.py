@@ -15,7 +15,7 @@ node-interleaved 3x3 block structure for AMG. Methods:
 ``"direct"``
     scipy SuperLU; refused above 50 000 DOFs (it took 325 s and 5.6 GB at 105 k here).
 ``"auto"``
-    CHOLMOD up to 120 000 DOFs (when installed and its fill fits in memory), else p2mg for
+    CHOLMOD up to 30 000 DOFs (when installed and its fill fits in memory), else p2mg for
     P2 and AMG for P1; SuperLU only for small systems without CHOLMOD.
 """
 
@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 
 METHODS = ("auto", "cholmod", "amg", "p2mg", "direct")
 DIRECT_MAX_DOFS = 50_000
-CHOLMOD_AUTO_MAX_DOFS = 120_000
+CHOLMOD_AUTO_MAX_DOFS = 30_000
 
 
 class SolverError(SlicefemError, RuntimeError):
@@ -162,7 +162,9 @@ def _amg_hierarchy(A: sp.csr_matrix, B: NDArray[np.float64]):  # noqa: ANN202
         import pyamg
     except ImportError as err:  # pragma: no cover - pyamg is a dependency
         raise MissingDependencyError("pyamg is needed for solver='amg': pip install pyamg") from err
-    return pyamg.smoothed_aggregation_solver(A.tobsr(blocksize=(3, 3)), B=B, max_coarse=1000)
+    # max_coarse counts block rows (6x6 below the finest level)
+    return pyamg.smoothed_aggregation_solver(A.tobsr(blocksize=(3, 3)), B=B, max_coarse=100,
+                                             coarse_solver="splu")
 
 
 def _p2_prolongation(edges: NDArray[np.int64], n_points: int) -> sp.csr_matrix:
