@@ -16,7 +16,7 @@ from scipy.sparse.csgraph import connected_components
 
 from slicefem.contours import ContourStack
 from slicefem.mesh import TET_FACES
-from slicefem.meshing.reconstruct import reconstruct
+from slicefem.meshing.reconstruct import reconstruct, simplified
 
 
 def circle(r=1.0, n=32, cx=0.0, cy=0.0, phase=0.0):
@@ -112,8 +112,9 @@ def section_areas(mesh, stack):
     return out
 
 
-def check(stack, *, euler=None, components=None, **kw):
+def check(stack, *, euler=None, components=None, reference=None, **kw):
     r = reconstruct(stack, verify=False, **kw)
+    stack = reference or stack
     m = r.mesh
     assert m.n_tets > 0
     assert (m.volumes > 0).all()
@@ -222,3 +223,78 @@ def test_determinism():
     assert np.array_equal(a.points, b.points)
     assert np.array_equal(a.tets, b.tets)
     assert np.array_equal(a.region, b.region)
+
+
+def test_single_slice_contour_gets_thickness():
+    # a contour present in one slice only becomes a slab of material (never a sheet)
+    big = circle(1.0, 32)
+    st = ContourStack.from_arrays([0, 0.5, 1.0], [[big], [big, circle(0.2, 12, 2.0)], [big]])
+    r = check(st)
+    m = r.mesh
+    c = m.points[m.tets].mean(1)
+    island = np.hypot(c[:, 0] - 2.0, c[:, 1]) < 0.5
+    assert island.any()
+    zs = m.points[m.tets[island]][..., 2]
+    assert zs.min() < 0.5 < zs.max()  # material on both sides of the slice
+
+
+def test_report_and_verification():
+    st = ContourStack.from_arrays([0, 0.5, 1.0], [[circle(1, 24)], [circle(0.8, 20, 0.2)],
+                                                   [circle(0.5, 16)]])
+    r = reconstruct(st)
+    assert r.verification is not None and r.verification.passed
+    rep = r.report
+    assert rep["tets"] == r.mesh.n_tets and rep["points"] == r.mesh.n_points
+    assert set(rep["times"]) >= {"slices", "delaunay", "classify", "subdivide", "verify"}
+    assert len(rep["per_slab"]) == 2
+    assert rep["volumes"]["solid"] == pytest.approx(r.mesh.volume, rel=1e-12)
+    assert set(np.unique(r.mesh.cell_data["slab"])) == {0, 1}
+    assert set(np.unique(r.mesh.cell_data["layer"])) == {0, 1}
+
+
+def test_verification_failure_raises(monkeypatch):
+    from slicefem._errors import VerificationError
+    from slicefem.meshing import verify as vmod
+
+    st = ContourStack.from_arrays([0, 1.0], [[circle(1, 16)], [circle(1, 16)]])
+    wrong = ContourStack.from_arrays([0, 1.0], [[circle(2, 16)], [circle(2, 16)]])
+    real = vmod.verify
+    monkeypatch.setattr(vmod, "verify", lambda mesh, stack: real(mesh, wrong))
+    with pytest.raises(VerificationError, match="exact sections|P3"):
+        reconstruct(st)
+
+
+def test_tolerance_simplifies_within_bound():
+    z = np.linspace(0, 1, 4)
+    st = ContourStack.from_arrays(z, [[circle(1.0, 400)] for _ in z])
+    ref, achieved = simplified(st, 0.01)
+    r = check(st, tolerance=0.01, reference=ref)  # exact w.r.t. the simplified contours
+    assert r.report["tolerance"]["achieved"] == achieved
+    tol = r.report["tolerance"]
+    assert 0 < tol["achieved"] <= 0.01
+    assert tol["simplified_points"] < st.n_points / 3
+
+
+def test_rejects_a_single_slice():
+    from slicefem._errors import InputError
+
+    with pytest.raises(InputError):
+        reconstruct(ContourStack.from_arrays([0.0], [[circle()]]), verify=False)
+
+
+@pytest.mark.slow
+def test_tooth_phantom_three_labels():
+    phantoms = pytest.importorskip("slicefem.phantoms")
+    st = phantoms.get("tooth").stack()
+    r = reconstruct(st)  # verify=True: P1-P12 must pass
+    assert r.verification.passed
+    m = r.mesh
+    assert set(np.unique(m.region)) == {1, 2, 3}
+    got = section_areas(m, st)
+    np.testing.assert_allclose(got, st.areas(), rtol=1e-12, atol=1e-12 * st.areas().max())
+    # each label's volume within the trapezoid band of its own areas
+    a = st.areas()
+    h = np.diff(st.z)
+    for i, lab in enumerate(st.labels):
+        band = float((h * 0.5 * (a[1:, i] + a[:-1, i])).sum())
+        assert 0.8 * band <= r.report["volumes"][lab] <= 1.2 * band

@@ -99,11 +99,18 @@ def simplified(stack: ContourStack, tolerance: float) -> tuple[ContourStack, flo
         out = []
         for lp in s.loops:
             ring = shapely.LinearRing(lp)
-            simp = shapely.simplify(shapely.Polygon(lp), tolerance, preserve_topology=True)
-            q = np.asarray(simp.exterior.coords)[:-1] if not simp.is_empty else lp
-            if len(q) < 3:
-                q = lp
-            achieved = max(achieved, float(shapely.hausdorff_distance(ring, shapely.LinearRing(q))))
+            q, dist, tol = lp, 0.0, float(tolerance)
+            for _ in range(8):  # the topology-preserving simplifier may overshoot a little
+                simp = shapely.simplify(shapely.Polygon(lp), tol, preserve_topology=True)
+                cand = np.asarray(simp.exterior.coords)[:-1] if not simp.is_empty else lp
+                if len(cand) < 3:
+                    break
+                d = float(shapely.hausdorff_distance(ring, shapely.LinearRing(cand)))
+                if d <= tolerance:
+                    q, dist = cand, d
+                    break
+                tol *= 0.8
+            achieved = max(achieved, dist)
             out.append(q)
         z.append(s.z)
         loops.append(out)

@@ -1,0 +1,140 @@
+"""``slicefem reconstruct``: contour stack → verified, slice-exact tetrahedral mesh."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from slicefem._atomic import atomic_path
+from slicefem._errors import InputError, VerificationError
+
+HELP = "reconstruct a slice-exact, manifold, region-tagged tet mesh from planar contours"
+EPILOG = """examples:
+  slicefem reconstruct tooth.json -o tooth.vtu
+  slicefem reconstruct tooth.json -o tooth.msh --labels enamel,dentin --report tooth.json.report
+  slicefem reconstruct seg.nii.gz -o seg.vtu --labels dentin=2,pulp=3
+  slicefem reconstruct plan.dcm -o organ.inp --labels Liver --tolerance 0.05
+
+The mesh carries cell data `region` (1-based label ids, names in the field data and the
+report), `slab` and `layer`. The mesh is verified (P1-P12, see `slicefem check --help`)
+before it is written; a failing property writes no mesh and exits 1.
+--tolerance T simplifies every contour within T first (exactness then refers to the
+simplified contours; the report gives the achieved distance).
+exit status: 0 written, 1 verification failed, 2 bad input.
+"""
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", metavar="INPUT",
+                   help="contour stack (.json, DICOM RTSTRUCT .dcm, label volume .nii/.nrrd/...)")
+    p.add_argument("-o", "--output", metavar="MESH", required=True,
+                   help="output mesh (.vtu .msh .inp .mesh .xdmf .vtk; .stl/.ply = surface)")
+    p.add_argument("--labels", help="labels to keep, in region-id order (a,b) or, for label "
+                   "volumes, name=value pairs")
+    p.add_argument("--tolerance", type=float, metavar="T",
+                   help="simplify contours within distance T (speed against exactness)")
+    p.add_argument("--size", type=float, metavar="H",
+                   help="interior point spacing (default max(slice spacing, contour spacing))")
+    p.add_argument("--report", metavar="R.json", help="write the JSON report here")
+    p.add_argument("--raw", action="store_true",
+                   help="write the reconstruction as is (no quality post-processing; the "
+                   "only mode for now)")
+    p.add_argument("--no-verify", action="store_true", help="skip the verification")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _read(path: str, labels: str | None):  # noqa: ANN202
+    try:
+        from slicefem.io.contours import read_contours
+    except ImportError:  # pragma: no cover - the reader is part of the package
+        read_contours = None
+    if read_contours is not None:
+        return read_contours(path, labels=labels)
+    from slicefem.contours import ContourStack  # pragma: no cover
+
+    doc = json.loads(Path(path).read_text())  # pragma: no cover
+    z = [s["z"] for s in doc["slices"]]  # pragma: no cover
+    loops = [[c["points"] for c in s["contours"]] for s in doc["slices"]]  # pragma: no cover
+    labs = [[c.get("label", "solid") for c in s["contours"]] for s in doc["slices"]]  # pragma: no cover
+    return ContourStack.from_arrays(z, loops, labs, source=str(path))  # pragma: no cover
+
+
+def _write(mesh, path: Path) -> None:  # noqa: ANN001
+    try:
+        from slicefem.io.mesh import write_mesh
+    except ImportError:  # pragma: no cover
+        write_mesh = None
+    if write_mesh is not None:
+        write_mesh(mesh, path)
+        return
+    import meshio  # pragma: no cover
+
+    with atomic_path(path) as tmp:  # pragma: no cover
+        meshio.write(str(tmp), meshio.Mesh(
+            mesh.points, [("tetra", mesh.tets)], cell_data={"region": [mesh.region]},
+            field_data={n: [r, 3] for r, n in mesh.region_names.items()}))
+
+
+def run(args: argparse.Namespace) -> int:
+    from slicefem.meshing.reconstruct import reconstruct
+
+    if args.tolerance is not None and not args.tolerance >= 0:
+        raise InputError(f"--tolerance must be >= 0; got {args.tolerance}")
+    if args.size is not None and not args.size > 0:
+        raise InputError(f"--size must be positive; got {args.size}")
+    stack = _read(args.input, args.labels)
+    out = Path(args.output)
+    progress = not args.no_progress and sys.stderr.isatty()
+    failed: VerificationError | None = None
+    try:
+        rec = reconstruct(stack, tolerance=args.tolerance, size=args.size, progress=progress,
+                          verify=not args.no_verify)
+        report, verification, mesh = rec.report, rec.verification, rec.mesh
+    except VerificationError as err:
+        failed = err
+        report, verification, mesh = {}, err.report, None
+    doc = {"input": str(args.input), "output": None if mesh is None else str(out),
+           "labels": {lab: i + 1 for i, lab in enumerate(stack.labels)}, **report}
+    if verification is not None and hasattr(verification, "to_dict"):
+        doc["verification"] = verification.to_dict()
+    if args.report:
+        with atomic_path(args.report) as tmp:
+            tmp.write_text(json.dumps(doc, indent=1, default=_jsonable))
+    if failed is not None:
+        print(f"slicefem reconstruct: verification failed, no mesh written: {failed}",  # noqa: T201
+              file=sys.stderr)
+        if verification is not None and hasattr(verification, "summary"):
+            print(verification.summary())  # noqa: T201
+        return 1
+    _write(mesh, out)
+    t = report.get("times", {})
+    lines = [
+        f"reconstructed {stack.n_slices} slices, {stack.n_contours} contours, "
+        f"{stack.n_points} contour points -> {out}",
+        f"  mesh      {mesh.n_points} points, {mesh.n_tets} tets",
+        "  regions   " + ", ".join(f"{lab} (id {i + 1}): {report['volumes'].get(lab, 0.0):.6g} "
+                                   f"{stack.units}^3" for i, lab in enumerate(stack.labels)),
+        "  time      " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()),
+    ]
+    if "tolerance" in report:
+        tol = report["tolerance"]
+        lines.append(f"  tolerance {tol['requested']:g} requested, {tol['achieved']:.3g} "
+                     f"achieved ({tol['input_points']} -> {tol['simplified_points']} points)")
+    if verification is not None and hasattr(verification, "summary"):
+        lines.append(verification.summary())
+    elif args.no_verify:
+        lines.append("  verification skipped (--no-verify)")
+    print("\n".join(lines))  # noqa: T201
+    return 0
+
+
+def _jsonable(x):  # noqa: ANN001, ANN202
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
