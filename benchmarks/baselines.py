@@ -121,7 +121,7 @@ def rasterised_pipeline(stack: ContourStack, pixel: float, *, tetgen_quality: bo
     t0 = time.perf_counter()
     zs = stack.z
     h = np.diff(zs)
-    if len(h) and np.ptp(h) > 1e-9 * h.mean():
+    if len(h) and np.ptp(h) > 1e-3 * h.mean():
         raise ValueError("rasterised_pipeline needs evenly spaced slices")
     b = stack.bounds
     x = np.arange(b[0] - pixel, b[3] + 2 * pixel, pixel)
