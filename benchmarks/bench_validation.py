@@ -79,11 +79,12 @@ def main() -> None:
         rings = shapely.linearrings(np.concatenate(flat), indices=np.repeat(
             np.arange(len(flat)), [len(lp) for lp in flat]))
         polys = shapely.polygons(rings)
-        t_base = best_of(lambda: shapely.is_valid(polys), repeat)
-        t_ours = best_of(lambda: ContourStack.from_arrays(z, loops, labels), repeat)
         path = tmp / "s.json"
-        t_write = best_of(lambda: write_contours(stack, path), repeat)
-        t_read = best_of(lambda: read_contours(path), repeat)
+        t_base = best_of(lambda polys=polys: shapely.is_valid(polys), repeat)
+        t_ours = best_of(lambda z=z, loops=loops, labels=labels:
+                         ContourStack.from_arrays(z, loops, labels), repeat)
+        t_write = best_of(lambda stack=stack, path=path: write_contours(stack, path), repeat)
+        t_read = best_of(lambda path=path: read_contours(path), repeat)
         rows.append((name, stack.n_slices, stack.n_contours, stack.n_points, t_base, t_ours,
                      t_read, t_write))
 
@@ -116,7 +117,7 @@ def main() -> None:
                 ax.loglog(x, y, color=color, ls=ls, marker=mk, label=f"{label} ({kind})")
     ax.axhline(1.0, color="r", lw=0.8)
     ax.set_xlabel("contour points")
-    ax.set_ylabel("time (s), best of %d" % repeat)
+    ax.set_ylabel(f"time (s), best of {repeat}")
     ax.set_title("Input validation time")
     ax.legend(fontsize=7)
     fig.tight_layout()

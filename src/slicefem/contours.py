@@ -146,7 +146,8 @@ class Slice:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "z", float(self.z))
-        object.__setattr__(self, "loops", tuple(_frozen(np.asarray(lp, float)) for lp in self.loops))
+        object.__setattr__(self, "loops",
+                           tuple(_frozen(np.asarray(lp, float)) for lp in self.loops))
         for name in ("parent", "depth", "fill"):
             object.__setattr__(self, name, _frozen(np.asarray(getattr(self, name), np.int64)))
 

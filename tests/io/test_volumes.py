@@ -232,3 +232,20 @@ def test_no_label_voxels():
     vol = ImageVolume(np.ones((3, 3, 3), np.uint8))
     with pytest.raises(ContourError, match="no voxel has any of the labels"):
         contours_from_labels(vol, labels={"bone": 5})
+
+
+def test_simplify_keeps_areas_and_validity(tooth, tooth_vol):
+    full = contours_from_labels(tooth_vol)
+    h = float(tooth_vol.spacing.max())
+    simple = contours_from_labels(tooth_vol, simplify=0.25 * h)
+    assert simple.n_points < 0.7 * full.n_points
+    # Douglas-Peucker keeps each contour within the tolerance of the original, so a region's
+    # area moves by at most tolerance x (its own contours + the contours directly inside)
+    per = np.zeros(full.areas().shape)
+    for k, s in enumerate(full.slices):
+        for c, lp in enumerate(s.loops):
+            length = shapely.length(shapely.LinearRing(lp))
+            per[k, full.labels.index(s.labels[c])] += length
+            if s.parent[c] >= 0:
+                per[k, full.labels.index(s.labels[s.parent[c]])] += length
+    assert np.all(np.abs(simple.areas() - full.areas()) <= 0.25 * h * per + 1e-9)

@@ -17,13 +17,15 @@ a deeper layer (void inside a deeper layer is that layer's hole contour, which v
 label around it). A hole of layer ``i`` holding void or an outer layer stays a hole: a
 same-label contour, void by the even-odd rule. So the enamel contour encloses the dentin
 and pulp it covers, a canal left out of the labels is one dentin hole contour, and a root
-without enamel gets only a dentin contour. Each mask is traced by marching squares (scikit-image, foreground
-4-connected, background 8-connected, one consistent saddle rule, so no contour touches
-itself). Where a deeper mask shares a pixel edge with an outer one (a deeper layer
-bordering a hole of an outer layer), that deeper mask is traced at a level a little above
-1/2 (up to 0.6), so the two contours stay apart instead of sharing a vertex. A final check classifies every voxel whose 3×3 neighbourhood is one
-layer with the contours and raises if the layering disagrees (labels given in the wrong
-order).
+without enamel gets only a dentin contour.
+
+Each mask is traced by marching squares (scikit-image; foreground 4-connected,
+background 8-connected: one consistent saddle rule, so no contour touches itself). Where
+a deeper mask shares a pixel edge with an outer one (a deeper layer against a hole or a
+gap of an outer layer, e.g. enamel thinner than a voxel), the deeper mask is traced at a
+level a little above 1/2 (0.55, 0.575, ... < 0.6) so the two contours stay apart instead of
+sharing a vertex. A final check classifies every voxel whose 3×3 neighbourhood is one
+layer with the contours and raises if they disagree.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
