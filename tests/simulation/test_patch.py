@@ -73,7 +73,8 @@ def test_distorted_patch(element, rng):
     sig = lam * np.trace(eps) * np.eye(3) + 2 * mu * eps
     s = qp_stress(res)
     assert np.abs(s - sig).max() <= 1e-10 * np.abs(sig).max()
-    assert abs(res.strain_energy - 0.5 * np.sum(sig * eps) * mesh.volume) <= 1e-10 * res.strain_energy
+    w_exact = 0.5 * np.sum(sig * eps) * mesh.volume
+    assert abs(res.strain_energy - w_exact) <= 1e-10 * res.strain_energy
 
 
 def test_pure_bending_exact_for_p2(rng):
@@ -89,7 +90,8 @@ def test_pure_bending_exact_for_p2(rng):
         res = solve_elasticity(mesh, Material(E, nu),
                                [Support(faces=all_boundary(mesh), displacement=u)], [],
                                element=element, solver="cholmod")
-        err = np.abs(res.node_displacement - u(res.space.nodes)).max() / np.abs(u(mesh.points)).max()
+        err = np.abs(res.node_displacement - u(res.space.nodes)).max()
+        err /= np.abs(u(mesh.points)).max()
         s = qp_stress(res)
         out[element] = err
         if element == "P2":

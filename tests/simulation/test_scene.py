@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import textwrap
 from pathlib import Path
 
 import meshio
@@ -178,7 +177,8 @@ def test_molar_bite_scene(tmp_path):
     # the enamel carries the bite: its mean von Mises exceeds the pulp's
     vm = res.von_mises
     names = {v: k for k, v in res.mesh.region_names.items()}
-    assert vm[res.mesh.region == names["enamel"]].mean() > vm[res.mesh.region == names["pulp"]].mean()
+    reg = res.mesh.region
+    assert vm[reg == names["enamel"]].mean() > vm[reg == names["pulp"]].mean()
     import shutil
 
     if shutil.which("ccx"):
@@ -187,3 +187,16 @@ def test_molar_bite_scene(tmp_path):
         u = run_calculix(res, tmp_path)
         peak = np.abs(res.node_displacement).max()
         assert np.abs(u).max() == pytest.approx(peak, rel=1e-5)
+
+
+def test_quadratic_output_carries_mid_edge_displacements(tmp_path):
+    scene = {"mesh": {"generator": "box", "n": 2}, "element": "P2",
+             "materials": {"solid": "titanium"},
+             "supports": [{"patch": "bottom"}],
+             "loads": [{"type": "traction", "patch": "top", "value": [1.0, 0.0, 0.0]}],
+             "output": {"file": "q.vtu", "quadratic": True}}
+    res = run_scene(scene, base=tmp_path)
+    out = meshio.read(tmp_path / "q.vtu")
+    assert out.cells[0].type == "tetra10"
+    np.testing.assert_allclose(out.point_data["displacement"], res.node_displacement)
+    np.testing.assert_allclose(out.points, res.space.nodes)

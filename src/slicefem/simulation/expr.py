@@ -63,10 +63,10 @@ def parse_expression(text: str, variables: Iterable[str] = ("x", "y", "z", "r"))
     >>> f = parse_expression("x < 0.5 and not (r > 2 or z == 1)")
     >>> f({"x": np.array([0.1, 0.9]), "y": 0.0, "z": 0.0, "r": np.array([1.0, 1.0])})
     array([ True, False])
-    >>> parse_expression("__import__('os')")
+    >>> parse_expression("__import__('os')")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    slicefem._errors.InputError: expression "__import__('os')": function calls other than abs, sqrt, sin, cos, tan, exp, log, min, max, hypot are not allowed
+    slicefem._errors.InputError: expression "__import__('os')": function calls other than ...
     """
     if not isinstance(text, str):
         raise InputError(f"expression must be a string; got {text!r}")

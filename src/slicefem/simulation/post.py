@@ -11,8 +11,8 @@ from slicefem.simulation.assembly import assemble_mass_p1
 from slicefem.simulation.quadrature import tet_rule
 from slicefem.simulation.space import TetSpace, p1_gradients, shape_gradients
 
-__all__ = ["error_norms", "nodal_projection", "vertex_average", "principal_stresses", "strain_at", "stress_from_strain",
-           "von_mises"]
+__all__ = ["error_norms", "nodal_projection", "principal_stresses", "strain_at",
+           "stress_from_strain", "vertex_average", "von_mises"]
 
 
 def strain_at(space: TetSpace, u: NDArray[np.float64], bary: ArrayLike | None = None

@@ -97,7 +97,8 @@ def choose_method(n_dofs: int, order: int) -> str:
     """The automatic choice (see the module docstring)."""
     # measured fill: nnz(L) ≈ 9e7 * (n / 1.05e5)^1.4 (materials.md §4.1); ~3x that in bytes
     fill_bytes = 8 * 9e7 * (n_dofs / 1.05e5) ** 1.4 * 3.0
-    if has_cholmod() and (n_dofs <= CHOLMOD_AUTO_MAX_DOFS) and fill_bytes < 0.5 * _available_memory():
+    if (has_cholmod() and n_dofs <= CHOLMOD_AUTO_MAX_DOFS
+            and fill_bytes < 0.5 * _available_memory()):
         return "cholmod"
     if n_dofs <= 3000 and not has_cholmod():
         return "direct"
