@@ -539,6 +539,8 @@ def _build_slice(
                            label=labels[c])
     # 2. no two contours cross or touch.
     if len(loops) > 1:
+        # GEOS ring-ring tests on bounding-box candidates: cost grows with the pairs of
+        # mutually nested contours (n^2 / 2 for n concentric rings in one slice)
         tree = shapely.STRtree(rings)
         a, b = tree.query(rings, predicate="intersects")
         pair = a < b
@@ -554,24 +556,23 @@ def _build_slice(
     n = len(loops)
     parent = np.full(n, -1, dtype=np.int64)
     depth = np.zeros(n, dtype=np.int64)
+    lab_arr = np.array([label_id[lab] for lab in labels], dtype=np.int64)
+    same = np.zeros(n, dtype=np.int64)  # same-label contours containing each contour
     if n > 1:
         polys = shapely.polygons(rings)
         first = shapely.points(np.array([lp[0] for lp in loops]))
         tree = shapely.STRtree(polys)
-        pt, container = tree.query(first, predicate="within")
-        np.add.at(depth, pt, 1)
-        absarea = np.abs(areas)
-        for p, cont in zip(pt, container):  # one row per containment pair (small)
-            if parent[p] < 0 or absarea[cont] < absarea[parent[p]]:
-                parent[p] = cont
-    # 4. fill: label(C) if the same-label containers of C are even in number, else void.
-    lab_arr = np.array([label_id[lab] for lab in labels], dtype=np.int64)
-    same = np.zeros(n, dtype=np.int64)
-    for c in range(n):
-        p = parent[c]
-        while p >= 0:
-            same[c] += lab_arr[p] == lab_arr[c]
-            p = parent[p]
+        pt, container = tree.query(first, predicate="within")  # one row per pair
+        if len(pt):
+            np.add.at(depth, pt, 1)
+            # the parent is the smallest container (containers of one contour are nested)
+            order = np.lexsort((np.abs(areas)[container], pt))
+            pt_s, cont_s = pt[order], container[order]
+            head = np.r_[True, pt_s[1:] != pt_s[:-1]]
+            parent[pt_s[head]] = cont_s[head]
+            # 4. its containers are its ancestors: count those of its own label
+            np.add.at(same, pt, lab_arr[pt] == lab_arr[container])
+    # fill: label(C) if the same-label containers of C are even in number, else void.
     fill = np.where(same % 2 == 0, lab_arr, 0)
     oriented = tuple(
         lp if (areas[c] > 0) == (fill[c] > 0) else np.ascontiguousarray(lp[::-1])
