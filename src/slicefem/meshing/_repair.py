@@ -218,36 +218,54 @@ def _face_keys(v: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     return out
 
 
-def _vertex_components(p_idx, s_idx, v, fk, n):  # noqa: ANN001, ANN202
-    """Components of (parent, vertex-slot) incidences linked by shared faces containing
-    the vertex; returns (vertex of each incidence, component of each incidence)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+class VertexStars:
+    """Incidences (parent, slot) of one layer's slice vertices, and the links between
+    incidences of the same vertex whose parents share a face containing it.
 
-    vert = v[p_idx, s_idx]
-    node = np.arange(len(p_idx))
-    rows, keys = [], []
-    for f in range(4):
-        sel = s_idx != f
-        rows.append(node[sel])
-        keys.append(fk[p_idx[sel], f])
-    rows = np.concatenate(rows)
-    keys = np.concatenate(keys)
-    vk = vert[rows]
-    o = np.lexsort((keys, vk))
-    rs, ks, vs = rows[o], keys[o], vk[o]
-    same = (ks[1:] == ks[:-1]) & (vs[1:] == vs[:-1])
-    a, b = rs[:-1][same], rs[1:][same]
-    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(len(node), len(node)))
-    _, comp = connected_components(g, directed=False)
-    return vert, comp
+    Built once per slab and layer; components of any subset are then a sparse
+    connected-components call.
+    """
+
+    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], upper: bool,
+                 contour_any: NDArray[np.bool_]):
+        n = int(v.max()) + 1 if v.size else 1
+        fk = _face_keys(v, n)
+        slots = np.arange(4)
+        in_layer = (slots[None, :] >= kind[:, None]) if upper else (slots[None, :] < kind[:, None])
+        p_idx, s_idx = np.nonzero(in_layer)
+        vert = v[p_idx, s_idx]
+        ok = contour_any[vert]
+        self.p, self.s, self.vert = p_idx[ok], s_idx[ok], vert[ok]
+        node = np.arange(len(self.p))
+        rows, keys = [], []
+        for f in range(4):
+            sel = self.s != f
+            rows.append(node[sel])
+            keys.append(fk[self.p[sel], f])
+        rows = np.concatenate(rows)
+        keys = np.concatenate(keys)
+        vk = self.vert[rows]
+        o = np.lexsort((keys, vk))
+        rs, ks, vs = rows[o], keys[o], vk[o]
+        same = (ks[1:] == ks[:-1]) & (vs[1:] == vs[:-1])
+        self.a, self.b = rs[:-1][same], rs[1:][same]
+        self.n = n
+
+    def components(self, sel: NDArray[np.bool_]) -> NDArray[np.int64]:
+        """Component of every incidence (meaningful where ``sel``) within the subset."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        m = sel[self.a] & sel[self.b]
+        N = len(self.p)
+        g = coo_matrix((np.ones(int(m.sum())), (self.a[m], self.b[m])), shape=(N, N))
+        return connected_components(g, directed=False)[1]
 
 
-def repair_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], level: NDArray[np.int64],
-                    own: NDArray[np.int8], blocked: NDArray[np.bool_], upper: bool,
-                    contour: NDArray[np.bool_] | None = None) -> dict[str, int]:
-    """R3: at each slice vertex, the kept pieces of one layer must be face-connected and
-    so must the dropped ones (the link is then a disc).
+def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
+                    blocked: NDArray[np.bool_], contour: NDArray[np.bool_]) -> dict[str, int]:
+    """R3: at each contour vertex, the kept pieces of one layer must be face-connected
+    and so must the dropped ones (the link is then a disc).
 
     Kept components made only of free pieces, apart from the one holding the vertex's
     fixed pieces, are dropped; dropped components made only of free, addable pieces
@@ -255,62 +273,52 @@ def repair_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], level: NDArra
 
     Parameters
     ----------
-    kind, v : as for :class:`Rings`
+    stars : VertexStars
+        The layer's vertex incidences.
     level : (m,) int
         Number of nested solids keeping each piece of this layer (modified).
     own : (R, m) int8
         Class of each piece's carrier per level.
     blocked : (R, m) bool
         Pieces that must never be added.
-    upper : bool
-        The layer: False for the lower pieces (vertices of slice k), True for the upper.
-    contour : (R, n) bool, optional
-        Contour vertices per level: only they are examined (default all).
+    contour : (R, n) bool
+        Contour vertices per level: only they are examined.
     """
     from slicefem.meshing._classify import EXTERNAL, INTERNAL
 
-    n = int(v.max()) + 1 if v.size else 1
-    fk = _face_keys(v, n)
-    slots = np.arange(4)
-    in_layer = (slots[None, :] >= kind[:, None]) if upper else (slots[None, :] < kind[:, None])
     stats = {"pinched": 0, "fixed": 0, "left": 0}
     R = own.shape[0]
+    p_all, vert_all, n = stars.p, stars.vert, stars.n
     for j in range(R):
+        at = contour[j, vert_all]
         for want in (True, False):
-            kept = level > j
+            kept_inc = level[p_all] > j
             has_kept = np.zeros(n, bool)
-            pk, sk = np.nonzero(in_layer & kept[:, None])
-            has_kept[v[pk, sk]] = True
-            sel_set = kept if want else ~kept
-            p_idx, s_idx = np.nonzero(in_layer & sel_set[:, None])
-            if len(p_idx) == 0:
+            has_kept[vert_all[kept_inc]] = True
+            sel = at & (kept_inc if want else ~kept_inc) & has_kept[vert_all]
+            if not sel.any():
                 continue
-            ok = has_kept[v[p_idx, s_idx]]  # only vertices that have kept pieces matter
-            if contour is not None:
-                ok &= contour[j, v[p_idx, s_idx]]
-            p_idx, s_idx = p_idx[ok], s_idx[ok]
-            if len(p_idx) == 0:
-                continue
-            vert, comp = _vertex_components(p_idx, s_idx, v, fk, n)
-            pair = np.unique(vert * (int(comp.max()) + 1) + comp) // (int(comp.max()) + 1)
+            comp = stars.components(sel)
+            idx = np.flatnonzero(sel)
+            cmax = int(comp.max()) + 1
+            pair = np.unique(vert_all[idx] * cmax + comp[idx]) // cmax
             cnt = np.bincount(pair, minlength=n)
             bad = np.flatnonzero(cnt > 1)
             stats["pinched"] += len(bad)
             anchor_cls = INTERNAL if want else EXTERNAL
             for x in bad:
-                sel = np.flatnonzero(vert == x)
-                comps = np.unique(comp[sel])
-                anchored = [c for c in comps
-                            if (own[j, p_idx[sel[comp[sel] == c]]] == anchor_cls).any()]
+                sx = idx[vert_all[idx] == x]
+                comps = np.unique(comp[sx])
+                anchored = [c for c in comps if (own[j, p_all[sx[comp[sx] == c]]] == anchor_cls).any()]
                 if len(anchored) > 1:
                     stats["left"] += 1
                     continue
                 if anchored:
                     keep_c = anchored[0]
                 else:
-                    sizes = [int((comp[sel] == c).sum()) for c in comps]
+                    sizes = [int((comp[sx] == c).sum()) for c in comps]
                     keep_c = comps[int(np.argmax(sizes))]
-                other = p_idx[sel[comp[sel] != keep_c]]
+                other = p_all[sx[comp[sx] != keep_c]]
                 if (own[j, other] != CONTOUR).any() or (not want and blocked[j, other].any()):
                     stats["left"] += 1
                     continue

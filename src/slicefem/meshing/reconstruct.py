@@ -47,6 +47,7 @@ from slicefem.meshing._repair import (
     LOWER_EDGES,
     UPPER_EDGES,
     Rings,
+    VertexStars,
     repair_rings,
     repair_vertices,
 )
@@ -443,7 +444,7 @@ def reconstruct(
                    point_data={"slice": np.concatenate(point_slice)[used_p]},
                    cell_data={"slab": slab, "layer": layer})
     times["subdivide"] = t_sub + time.perf_counter() - ts
-    vols = mesh.volumes
+    vols = _volumes(mesh.points, mesh.tets)
     report.update({
         "points": mesh.n_points,
         "tets": mesh.n_tets,
@@ -483,6 +484,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
     rings = Rings(kb, vb, ob)
     fans_l = Rings(kb, vb, ob, LOWER_EDGES)
     fans_u = Rings(kb, vb, ob, UPPER_EDGES)
+    stars_l = VertexStars(kb, vb, False, contour.any(0))
+    stars_u = VertexStars(kb, vb, True, contour.any(0))
 
     def anchors(r, both):  # noqa: ANN001, ANN202
         a, b = r.edge_keys // r.n, r.edge_keys % r.n
@@ -500,8 +503,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
                  repair_rings(fans_u, up, c2b, bb, an_fu),
                  repair_rings(rings, lo, c1b, bb, an_rl),
                  repair_rings(rings, up, c2b, bb, an_ru)]
-        vstats = [repair_vertices(kb, vb, lo, c1b, bb, upper=False, contour=contour),
-                  repair_vertices(kb, vb, up, c2b, bb, upper=True, contour=contour)]
+        vstats = [repair_vertices(stars_l, lo, c1b, bb, contour),
+                  repair_vertices(stars_u, up, c2b, bb, contour)]
         if rnd == 0:
             out["rings_broken"] = sum(s_["broken"] for s_ in stats)
             out["pinched_vertices"] = sum(s_["pinched"] for s_ in vstats)
@@ -518,6 +521,16 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
 
 #: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3.
 FLAT = 1e-9
+
+
+def _volumes(p, t):  # noqa: ANN001, ANN202
+    """Signed tet volumes, component-wise (no (m, 4, 3) gather, no np.cross)."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    i0, i1, i2, i3 = t.T
+    ax, ay, az = x[i1] - x[i0], y[i1] - y[i0], z[i1] - z[i0]
+    bx, by, bz = x[i2] - x[i0], y[i2] - y[i0], z[i2] - z[i0]
+    cx, cy, cz = x[i3] - x[i0], y[i3] - y[i0], z[i3] - z[i0]
+    return (ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)) / 6.0
 
 
 def _flat(p, v):  # noqa: ANN001, ANN202
