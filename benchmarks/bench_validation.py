@@ -5,6 +5,7 @@ contours, times (best of several runs):
 
 * ``from_arrays`` — clean, check finiteness, simplicity, crossings/touching, nest, orient;
 * ``read_contours`` of the JSON file (parse + ``from_arrays``) and ``write_contours``;
+* stacks of 50 concentric circles per slice (every pair nested: the pairwise worst case);
 * the baseline, measured in the same run: ``shapely.is_valid`` on one polygon per contour,
   the least any validator must do (it checks each ring alone: no crossings between
   contours, no nesting, no cleaning).
@@ -55,6 +56,15 @@ def many_small(n_points: int, per_contour: int = 32) -> ContourStack:
     return ContourStack.from_arrays(np.arange(n_slices, dtype=float), [loops] * n_slices)
 
 
+def nested(n_points: int, per_slice: int = 50, n_slices: int = 20) -> ContourStack:
+    """Concentric circles, ``per_slice`` per slice: every pair of contours is nested, the
+    worst case for the pairwise crossing tests (n^2 / 2 pairs per slice)."""
+    k = n_points // (per_slice * n_slices)
+    t = 2 * np.pi * np.arange(k) / k
+    loops = [(1.0 + 0.5 * i) * np.c_[np.cos(t), np.sin(t)] for i in range(per_slice)]
+    return ContourStack.from_arrays(np.arange(n_slices, dtype=float), [loops] * n_slices)
+
+
 def arrays_of(stack: ContourStack):
     return (stack.z, [list(s.loops) for s in stack.slices],
             [list(s.labels) for s in stack.slices])
@@ -70,6 +80,7 @@ def main() -> None:
     cases = [(f"tooth, {k} pts/contour", tooth.stack(points_per_contour=k)) for k in sizes]
     small_sizes = [10_000, 100_000] if args.quick else [10_000, 100_000, 400_000]
     cases += [(f"{n // 32} circles of 32 pts", many_small(n)) for n in small_sizes]
+    cases += [("20 x 50 concentric circles", nested(100_000))]
 
     rows = []
     tmp = Path(tempfile.mkdtemp())
@@ -110,7 +121,8 @@ def main() -> None:
     for label, idx, color in (("baseline shapely.is_valid", 4, "k"),
                               ("ContourStack.from_arrays", 5, "C0"),
                               ("read_contours (JSON)", 6, "C1")):
-        for kind, ls, mk in (("tooth", "-", "o"), ("circles", ":", "s")):
+        for kind, ls, mk in (("tooth", "-", "o"), ("circles of", ":", "s"),
+                             ("concentric", "", "^")):
             pts = [(r[3], r[idx]) for r in rows if kind in r[0]]
             if pts:
                 x, y = zip(*pts)

@@ -141,3 +141,15 @@ def test_help_has_examples(capsys):
         with pytest.raises(SystemExit):
             main([cmd, "--help"])
         assert "examples:" in capsys.readouterr().out
+
+
+def test_info_on_rtstruct(capsys):
+    from pydicom.data import get_testdata_file
+
+    path = get_testdata_file("rtstruct.dcm")
+    assert main(["info", path, "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert list(s["labels"]) == ["patient"] and s["slices"] == 3
+    assert s["z_range"] == [-200.0, -180.0]
+    assert main(["info", path, "--labels", "liver"]) == 2
+    assert "ROI 'liver'" in capsys.readouterr().err
