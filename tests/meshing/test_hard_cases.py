@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, given, seed, settings
 from hypothesis import strategies as st
 
 from slicefem.cases import CASES, circle, pixel_contours, star_polygon
@@ -18,14 +18,10 @@ reconstruct = reconstruct_mod.reconstruct
 
 # Cases the reconstruction does not handle yet, with what verify() reported on them
 # (observed on the tree of the commit that last touched this dict).
-KNOWN_FAILURES: dict[str, str] = {
-    "two_to_two": "observed: P5/P6 non-manifold edges (8) and vertices, P8 3 components "
-                  "instead of 1, P9 shared vertices (pieces touching along edges)",
-    "pixel_mask": "observed: P5/P6 one non-manifold edge (staircase contours)",
-    "fine_contours": "observed: P5/P6 one non-manifold edge (2,000-point contours)",
-}
-RANDOM_FAILS = ("observed: P5/P6 non-manifold edge on a random star pair (2 slices, 8 and "
-                "12 vertices)")
+KNOWN_FAILURES: dict[str, str] = {}
+# With @seed(20261212) the property test draws the same examples every run.
+RANDOM_FAILS: str | None = ("observed: P6 a mid-slab vertex with two umbrellas (pinch) on a "
+                            "nested star example; P8 fails on the odd Euler characteristic")
 
 
 def _params():
@@ -138,9 +134,10 @@ def phase_angles(m, phase):
     return (np.arange(m) + phase) * 2 * np.pi / m
 
 
-@pytest.mark.xfail(strict=True, reason=RANDOM_FAILS)
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow],
-          phases=(Phase.explicit, Phase.reuse, Phase.generate))
+@pytest.mark.xfail(RANDOM_FAILS is not None, strict=True, reason=str(RANDOM_FAILS))
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+          database=None, phases=(Phase.explicit, Phase.generate))
+@seed(20261212)
 @given(star_stacks())
 def test_random_star_and_nested_polygons(case):
     stack, hole = case
@@ -154,3 +151,59 @@ def test_star_polygon_is_star_shaped():
     assert shapely.Polygon(p).is_valid
     np.testing.assert_allclose(np.hypot(*p.T), [1.0, 0.5, 1.0, 0.5])
     assert shapely.Polygon(circle(1.0, 6)).area == pytest.approx(1.5 * np.sqrt(3))
+
+
+# A nested star stack found by the property test above (kept as a fixed example):
+# two slabs, a star-shaped hole in every slice.
+PINCH_Z = [0.0, 0.5429512040959363, 1.0859024081918727]
+PINCH_LOOPS = [
+    [
+        [[0.9580187018782533, -0.011407653750699534], [0.5209279446862565,
+         0.5547319176935591], [0.18788530092042713, 0.5698237566985431],
+         [-0.2146275647459795, 0.6605557226427171], [-0.5128392345274222,
+         0.5057227556432429], [-0.7789193413059681, -0.13794745340666],
+         [-0.4728730639679046, -0.3693116101256579], [-0.30424883609725195,
+         -0.9363816340612439], [0.1806312534345008, -0.5721646181674301],
+         [0.831327980364633, -0.5275767789277994]],
+        [[0.2090043911546809, -0.26506250112603696], [-0.1264054052604905,
+         -0.31693611854322884], [-0.21910236567608124, -0.031792253952407694],
+         [-0.0999487099087062, 0.12675645179682157], [0.09937705399439258,
+         0.24916796635664218], [0.32325259560175196, 0.04690469031876698]],
+    ],
+    [
+        [[0.7299206226078603, 1.2510577880288113e-90], [0.49432990614756556,
+         0.48397908378345833], [0.3031967700237194, 0.9331437076267124],
+         [-0.23451657885183205, 0.6623825773787329], [-0.589241124659709,
+         0.2844049296368697], [-0.7286842196230229, -0.038662159023727716],
+         [-0.7995682162373718, -0.580920313137837], [-0.23311207537643558,
+         -0.9724395921668816], [0.2737166996571959, -0.8424133803848958],
+         [0.8090089042050036, -0.5877793744399504]],
+        [[0.15699361667984385, -0.03583851893533398], [0.09992719694994556,
+         -0.13193176064968332], [-0.009694050778707898, -0.19410296742721594],
+         [-0.2380693903265351, -0.25655986706722433], [-0.2480608837357162,
+         -0.0310772901047612], [-0.2780963631374669, 0.17962739534864197],
+         [-0.07958345844649027, 0.25803512937443923], [0.12781401141914375,
+         0.3031811710084853], [0.22493953679626627, 0.11530988262249833]],
+    ],
+    [
+        [[0.99999, 2.237715095933841e-270], [0.4873594345966585, 0.349972543936843],
+         [0.27029537549569055, 0.8318836273376902], [-0.1870250326235459,
+         0.5756038639451521], [-0.6190020141870354, 0.6591701940523849],
+         [-0.694392358509756, 8.50385379201354e-17], [-0.7135382353349474,
+         -0.5184165583152602], [-0.1332558360457042, -0.8568542829528182],
+         [0.29878019337650696, -0.8062529677096449], [0.6868503467191105,
+         -0.6847292306543272]],
+        [[0.07725424859373681, -0.2377641290737884], [-0.17613970422380434,
+         -0.1279729859888793], [-0.27686547205286194, 0.20115453998268398],
+         [0.08652475842498529, 0.266295824562643], [0.17985065301015787, 0.0]],
+    ],
+]
+PINCH_FAILS = ("observed: P6 one non-manifold vertex (two umbrellas) at mid-slab, "
+               "(-0.114, -0.113, 0.271); P8 then fails on the odd Euler characteristic")
+
+
+@pytest.mark.xfail(PINCH_FAILS is not None, strict=True, reason=str(PINCH_FAILS))
+def test_nested_star_example():
+    stack = ContourStack.from_arrays(PINCH_Z, [[np.array(lp) for lp in sl] for sl in PINCH_LOOPS])
+    rep = verify(_reconstructed(stack), stack, expected_components=1, expected_genus=1)
+    assert rep.passed, rep.summary()
