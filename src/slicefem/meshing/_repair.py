@@ -328,3 +328,164 @@ def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[n
                     level[other] = np.maximum(level[other], j + 1)
                 stats["fixed"] += 1
     return stats
+
+
+def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
+                     own_lo: NDArray[np.int8], own_up: NDArray[np.int8],
+                     blocked: NDArray[np.bool_], anchor: NDArray[np.bool_]) -> dict[str, int]:
+    """R4 at the cut vertex of every cross edge: its link is made of the lower and the
+    upper pieces of the ring's parents (ring neighbours share faces, and the two pieces
+    of a parent share the mid-plane face). Kept pieces and dropped pieces must each be
+    connected there (one umbrella). A pinch is repaired by adding free, addable pieces
+    that join kept components (greedy) or by dropping kept components made only of free
+    pieces; a dropped pocket made only of free pieces is filled. In place.
+
+    Parameters
+    ----------
+    rings : Rings
+        Rings around the cross edges (closed ones only are examined).
+    lo, up : (m,) int
+        Levels of the lower and upper pieces (modified).
+    own_lo, own_up : (R, m) int8
+        Carrier classes of the lower and upper pieces.
+    blocked : (R, m) bool
+    anchor : (R, e) bool
+        Cross edges to examine per level (an endpoint on a contour).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from slicefem.meshing._classify import EXTERNAL, INTERNAL
+
+    stats = {"pinched": 0, "fixed": 0, "left": 0}
+    N = len(rings.parent)
+    if N == 0:
+        return stats
+    succ = rings.succ
+    has = succ >= 0
+    inc = np.arange(N)
+    R = own_lo.shape[0]
+    for j in range(R):
+        for want in (True, False):
+            kl = (lo[rings.parent] > j) == want
+            ku = (up[rings.parent] > j) == want
+            # nodes: incidence i lower = i, upper = N + i
+            s = np.where(has, succ, 0)
+            e1 = has & kl & kl[s]
+            e2 = has & ku & ku[s]
+            e3 = kl & ku
+            r_ = np.r_[inc[e1], N + inc[e2], inc[e3]]
+            c_ = np.r_[s[e1], N + s[e2], N + inc[e3]]
+            g = coo_matrix((np.ones(len(r_)), (r_, c_)), shape=(2 * N, 2 * N))
+            _, comp = connected_components(g, directed=False)
+            node_edge = np.r_[rings.edge, rings.edge]
+            sel = np.r_[kl, ku] & np.r_[anchor[j][rings.edge], anchor[j][rings.edge]]
+            sel &= np.r_[rings.closed[rings.edge], rings.closed[rings.edge]]
+            if not sel.any():
+                continue
+            ne, cs = node_edge[sel], comp[sel]
+            cmax = int(cs.max()) + 1
+            pairs = np.unique(ne * cmax + cs) // cmax
+            cnt = np.bincount(pairs, minlength=len(rings.edge_keys))
+            bad = np.flatnonzero(cnt > 1)
+            if want:
+                stats["pinched"] += len(bad)
+            for e in bad:
+                cyc, _ = rings.cycle(int(e))
+                if _fix_mid(cyc, lo, up, own_lo[j], own_up[j], blocked[j], j, want,
+                            INTERNAL if want else EXTERNAL):
+                    stats["fixed"] += 1
+                else:
+                    stats["left"] += 1
+    return stats
+
+
+def _neighbours(x: int, n: int) -> tuple[int, int, int]:
+    i, layer = x % n, x // n
+    return layer * n + (i + 1) % n, layer * n + (i - 1) % n, (1 - layer) * n + i
+
+
+def _join_path(m, lab, own, blk, n):  # noqa: ANN001, ANN202
+    """Shortest run of free, addable nodes outside ``m`` joining two components of ``m``."""
+    from collections import deque
+
+    ok = (~m) & (own == CONTOUR) & (~blk)
+    start_c = lab[np.flatnonzero(m)[0]]
+    prev = {}
+    dq = deque()
+    for x in np.flatnonzero(m & (lab == start_c)):
+        for y in _neighbours(int(x), n):
+            if ok[y] and y not in prev:
+                prev[y] = -1
+                dq.append(y)
+    while dq:
+        x = dq.popleft()
+        if any(m[y] and lab[y] != start_c for y in _neighbours(x, n)):
+            path = [x]
+            while prev[path[-1]] >= 0:
+                path.append(prev[path[-1]])
+            return path
+        for y in _neighbours(x, n):
+            if ok[y] and y not in prev:
+                prev[y] = x
+                dq.append(y)
+    return None
+
+
+def _fix_mid(cyc, lo, up, own_lo, own_up, blocked, j, want, anchor_cls):  # noqa: ANN001, ANN202
+    """Repair one cut-vertex link (see :func:`repair_midpoints`). Returns success."""
+    n = len(cyc)
+    # nodes 0..n-1 lower pieces, n..2n-1 upper pieces, in ring order
+    par = np.array(cyc * 2)
+    own = np.r_[own_lo[cyc], own_up[cyc]]
+    blk = np.r_[blocked[cyc], blocked[cyc]]
+
+    def state():  # noqa: ANN202
+        return np.r_[lo[cyc] > j, up[cyc] > j] == want
+
+    def comps(mask):  # noqa: ANN001, ANN202
+        lab = -np.ones(2 * n, int)
+        c = 0
+        for s0 in range(2 * n):
+            if not mask[s0] or lab[s0] >= 0:
+                continue
+            stack = [s0]
+            lab[s0] = c
+            while stack:
+                x = stack.pop()
+                i, layer = x % n, x // n
+                for y in (layer * n + (i + 1) % n, layer * n + (i - 1) % n, (1 - layer) * n + i):
+                    if mask[y] and lab[y] < 0:
+                        lab[y] = c
+                        stack.append(y)
+            c += 1
+        return lab, c
+
+    def setnode(x, value):  # noqa: ANN001, ANN202
+        arr = lo if x < n else up
+        p = par[x]
+        if value:
+            arr[p] = max(arr[p], j + 1)
+        else:
+            arr[p] = min(arr[p], j)
+
+    for _ in range(2 * n):
+        m = state()
+        lab, c = comps(m)
+        if c <= 1:
+            return True
+        # drop the set's components that hold no anchor (fixed) piece, if all free
+        anchored = {lab[x] for x in range(2 * n) if m[x] and own[x] == anchor_cls}
+        loose = [x for x in range(2 * n) if m[x] and lab[x] not in anchored]
+        if len(anchored) == 1 and loose and all(own[x] == CONTOUR for x in loose) and \
+                (want or not blk[loose].any()):
+            for x in loose:
+                setnode(x, not want)
+            continue
+        # else join two components by the shortest path of free nodes outside the set
+        path = _join_path(m, lab, own, blk if want else np.zeros_like(blk), n)
+        if path is None:
+            return False
+        for x in path:
+            setnode(x, want)
+    return comps(state())[1] <= 1

@@ -215,18 +215,27 @@ def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float) -> NDAr
 
 def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing: float
                  ) -> NDArray[np.float64]:
-    """Circumcentres of ``donor``'s in-domain triangles that lie inside the donor's
-    solid but outside ``target``'s, at least ``spacing / 2`` from its contours, thinned
-    to one per cell of a ``spacing / 2`` grid (deterministic)."""
+    """Circumcentres ``c`` of ``donor``'s in-domain triangles where ``target`` lacks a
+    nested solid the donor has there (target region id at ``c`` < the triangle's, since
+    ``U_j = {id >= j}``; void = 0), at least ``spacing / 2`` from the target's contours,
+    thinned to one per cell of a ``spacing / 2`` grid (deterministic).
+
+    Inserted into the target slice they become the apex of the donor triangle's slab
+    tet: a region (or an inner label) with no partner then ends at mid-slab instead of
+    leaving a terrace or a zero-volume sheet."""
     from slicefem.meshing._classify import circumcentres
 
-    tri = donor.tri[donor.tri_fill > 0]
+    keep_t = donor.tri_fill > 0
+    tri, fill = donor.tri[keep_t], donor.tri_fill[keep_t]
     if len(tri) == 0:
         return np.empty((0, 2))
     cc = circumcentres(donor.xy[tri])
-    cc = cc[np.isfinite(cc).all(1)]
-    cc = cc[(donor_slice.region_at(cc[:, 0], cc[:, 1]) > 0)
-            & (target.region_at(cc[:, 0], cc[:, 1]) == 0)]
+    ok = np.isfinite(cc).all(1)
+    cc, fill = cc[ok], fill[ok]
+    # the circumcentre must lie in the same nested solid of the donor as its triangle
+    fd = donor_slice.region_at(cc[:, 0], cc[:, 1])
+    ft = target.region_at(cc[:, 0], cc[:, 1])
+    cc = cc[(fd >= fill) & (ft < fill)]
     if len(cc) == 0:
         return cc
     cc = cc[_contour_distance(target, cc, spacing) >= 0.5 * spacing]

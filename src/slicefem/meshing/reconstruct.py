@@ -48,6 +48,7 @@ from slicefem.meshing._repair import (
     UPPER_EDGES,
     Rings,
     VertexStars,
+    repair_midpoints,
     repair_rings,
     repair_vertices,
 )
@@ -504,7 +505,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
                  repair_rings(rings, lo, c1b, bb, an_rl),
                  repair_rings(rings, up, c2b, bb, an_ru)]
         vstats = [repair_vertices(stars_l, lo, c1b, bb, contour),
-                  repair_vertices(stars_u, up, c2b, bb, contour)]
+                  repair_vertices(stars_u, up, c2b, bb, contour),
+                  repair_midpoints(rings, lo, up, c1b, c2b, bb, an_rl | an_ru)]
         if rnd == 0:
             out["rings_broken"] = sum(s_["broken"] for s_ in stats)
             out["pinched_vertices"] = sum(s_["pinched"] for s_ in vstats)
