@@ -433,3 +433,19 @@ def test_cli_check_without_contours_and_bad_input(cylinder_files, capsys, tmp_pa
     bad.write_text('{"slices": [{"z": 0, "contours": [{"points": [[0, 0], [1, 1]]}]}]}')
     assert main(["check", str(mpath), "--contours", str(bad)]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_compiled_geometry_kernel_matches_the_array_version(cylinder, monkeypatch):
+    from slicefem.meshing import verify as vmod
+
+    mesh, _ = cylinder
+    monkeypatch.setattr(vmod, "_geometry_kernel", lambda m: None)
+    ref = vmod._tet_geometry(mesh.points, mesh.tets)
+    monkeypatch.undo()
+    pytest.importorskip("numba")
+    monkeypatch.setattr(vmod, "NUMBA_MIN_TETS", 0)
+    assert vmod._geometry_kernel(mesh.n_tets) is not None
+    got = vmod._tet_geometry(mesh.points, mesh.tets)
+    np.testing.assert_array_equal(got[0], ref[0])
+    for a, b in zip(got[1:], ref[1:]):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

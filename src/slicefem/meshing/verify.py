@@ -312,6 +312,67 @@ def _cross(ax, ay, az, bx, by, bz):  # noqa: ANN001, ANN202
 _VERTEX_EDGES = np.array([[0, 1, 2], [0, 3, 4], [1, 3, 5], [2, 4, 5]], dtype=np.int64)
 
 
+def _geometry_kernel_py(pts, tets, ef, ve):  # noqa: ANN001, ANN202
+    """Per tet: float orientation det, Shewchuk's permanent, 6 dihedral angles, 4 solid
+    angles. One fused loop (compiled with numba when available)."""
+    m = tets.shape[0]
+    det = np.empty(m)
+    perm = np.empty(m)
+    dih = np.empty((m, 6))
+    solid = np.empty((m, 4))
+    n = np.empty((4, 3))
+    for t in range(m):
+        a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+        e1x, e1y, e1z = pts[b, 0] - pts[a, 0], pts[b, 1] - pts[a, 1], pts[b, 2] - pts[a, 2]
+        e2x, e2y, e2z = pts[c, 0] - pts[a, 0], pts[c, 1] - pts[a, 1], pts[c, 2] - pts[a, 2]
+        e3x, e3y, e3z = pts[d, 0] - pts[a, 0], pts[d, 1] - pts[a, 1], pts[d, 2] - pts[a, 2]
+        # outward normals of the faces opposite vertices 1, 2, 3 (and 0 = minus their sum)
+        n[1, 0], n[1, 1], n[1, 2] = e3y * e2z - e3z * e2y, e3z * e2x - e3x * e2z, e3x * e2y - e3y * e2x
+        n[2, 0], n[2, 1], n[2, 2] = e1y * e3z - e1z * e3y, e1z * e3x - e1x * e3z, e1x * e3y - e1y * e3x
+        n[3, 0], n[3, 1], n[3, 2] = e2y * e1z - e2z * e1y, e2z * e1x - e2x * e1z, e2x * e1y - e2y * e1x
+        for j in range(3):
+            n[0, j] = -(n[1, j] + n[2, j] + n[3, j])
+        det[t] = -(e1x * n[1, 0] + e1y * n[1, 1] + e1z * n[1, 2])
+        perm[t] = (abs(e1x) * (abs(e2y) * abs(e3z) + abs(e2z) * abs(e3y))
+                   + abs(e1y) * (abs(e2z) * abs(e3x) + abs(e2x) * abs(e3z))
+                   + abs(e1z) * (abs(e2x) * abs(e3y) + abs(e2y) * abs(e3x)))
+        for f in range(4):
+            ln = np.sqrt(n[f, 0] ** 2 + n[f, 1] ** 2 + n[f, 2] ** 2)
+            if ln > 0:
+                n[f, 0] /= ln
+                n[f, 1] /= ln
+                n[f, 2] /= ln
+        for k in range(6):
+            fa, fb = ef[k, 0], ef[k, 1]
+            cs = -(n[fa, 0] * n[fb, 0] + n[fa, 1] * n[fb, 1] + n[fa, 2] * n[fb, 2])
+            cs = min(1.0, max(-1.0, cs))
+            dih[t, k] = np.arccos(cs)
+        for v in range(4):
+            solid[t, v] = dih[t, ve[v, 0]] + dih[t, ve[v, 1]] + dih[t, ve[v, 2]] - np.pi
+    return det, perm, dih, solid
+
+
+_KERNEL: list = []
+#: Tets from which the compiled kernel pays for loading numba (~0.5 s once per process).
+NUMBA_MIN_TETS = 300_000
+
+
+def _geometry_kernel(m: int):  # noqa: ANN202
+    """The numba-compiled kernel (cached on disk), or None to use array expressions."""
+    import sys
+
+    if m < NUMBA_MIN_TETS and "numba" not in sys.modules:
+        return None
+    if not _KERNEL:
+        try:
+            import numba
+
+            _KERNEL.append(numba.njit(cache=True, nogil=True)(_geometry_kernel_py))
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _KERNEL.append(None)
+    return _KERNEL[0]
+
+
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64], max_exact: int = 20000):  # noqa: ANN201
     """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
     (radians, at the 6 local edges) and solid angles (steradians, at the 4 corners).
@@ -323,6 +384,17 @@ def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64], max_exact: 
     dihedral : (m, 6) float
     solid : (m, 4) float
     """
+    kernel = _geometry_kernel(len(tets))
+    if kernel is not None:
+        det, perm, dih, solid = kernel(np.ascontiguousarray(pts, np.float64),
+                                       np.ascontiguousarray(tets, np.int64),
+                                       _EDGE_FACES, _VERTEX_EDGES)
+        bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
+        sign = np.sign(det).astype(np.int64)
+        unsure = np.flatnonzero(np.abs(det) <= bound)
+        for i in unsure[:max_exact]:
+            sign[i] = _exact_orient(pts[tets[i]])
+        return sign, det / 6.0, dih, solid
     x, y, z = (pts[:, j][tets] for j in range(3))          # (m, 4) each
     e = [(x[:, i] - x[:, 0], y[:, i] - y[:, 0], z[:, i] - z[:, 0]) for i in (1, 2, 3)]
     (e1x, e1y, e1z), (e2x, e2y, e2z), (e3x, e3y, e3z) = e
@@ -719,24 +791,28 @@ def verify(
         fcode = (fsort[:, 0] * n + fsort[:, 1]) * n + fsort[:, 2]
     else:
         fcode, _ = _row_codes(fsort, n)
-    _, finv, fcnt, order, starts = _uniq(fcode) if m else (None, np.zeros(0, np.int64),
-                                                            np.zeros(0, np.int64),
-                                                            np.zeros(0, np.int64),
-                                                            np.zeros(0, np.int64))
+    # sort the face codes once; groups of equal codes are the faces
+    order = np.argsort(fcode)
+    sc = fcode[order]
+    flag = np.ones(len(sc), bool)
+    flag[1:] = sc[1:] != sc[:-1]
+    starts = np.flatnonzero(flag)
+    fcnt = np.diff(np.r_[starts, len(sc)])
     nf = len(fcnt)
-    slot_cnt = fcnt[finv]
     two = np.flatnonzero(fcnt == 2)
     sa, sb = order[starts[two]], order[starts[two] + 1]           # slots of internal faces
-    same_side = _perm_parity(fall[sa]) == _perm_parity(fall[sb])
+    par_a = _perm_parity(fall[sa])
+    same_side = par_a == _perm_parity(fall[sb])
     over = np.flatnonzero(fcnt > 2)
-    # candidate duplicate pairs: consecutive slots of one face group on the same side
-    multi_g = np.flatnonzero(fcnt >= 2)
-    ga = np.repeat(starts[multi_g], fcnt[multi_g] - 1) + (
-        np.arange(int((fcnt[multi_g] - 1).sum())) - np.repeat(
-            np.cumsum(fcnt[multi_g] - 1) - (fcnt[multi_g] - 1), fcnt[multi_g] - 1))
-    pa_, pb_ = order[ga], order[ga + 1]
-    ss = _perm_parity(fall[pa_]) == _perm_parity(fall[pb_])
-    pa_, pb_ = pa_[ss] // 4, pb_[ss] // 4
+    # duplicate tets: face neighbours on the same side with the same vertices (pairs in
+    # groups of 3 or more faces too: consecutive slots of each group)
+    pa_, pb_ = sa[same_side], sb[same_side]
+    if len(over):
+        ga = np.concatenate([starts[g] + np.arange(fcnt[g] - 1) for g in over[:100000]])
+        oa, ob = order[ga], order[ga + 1]
+        ss = _perm_parity(fall[oa]) == _perm_parity(fall[ob])
+        pa_, pb_ = np.r_[pa_, oa[ss]], np.r_[pb_, ob[ss]]
+    pa_, pb_ = pa_ // 4, pb_ // 4
     same_t = (_sort_rows(tets[pa_]) == _sort_rows(tets[pb_])).all(axis=1)
     dup_t = np.unique(np.r_[pa_[same_t], pb_[same_t]])
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
@@ -755,7 +831,7 @@ def verify(
     props["P1"] = PropertyResult("P1 valid tets", ok, fig, msg,
                                  _where(pts[tets[np.r_[bad, dup_t]]].mean(axis=1) + centre))
 
-    bslots = np.flatnonzero(slot_cnt == 1)
+    bslots = np.sort(order[starts[fcnt == 1]])
     bfaces = fall[bslots]
     bowner = bslots // 4
     # duplicate coordinates
