@@ -528,14 +528,17 @@ def _refine_plane(xy: NDArray[np.float64], tri: NDArray[np.int64], seg: NDArray[
     v, t = out["vertices"], out["triangles"]
     if len(v) < len(xy) or not np.array_equal(v[:len(xy)], xy):
         raise MeshingError("plane refinement lost or moved an input vertex")
-    finder = Triangulation(xy[:, 0], xy[:, 1], tri).get_trifinder()
-    c = v[t].mean(axis=1)
-    where = np.asarray(finder(c[:, 0], c[:, 1]), np.int64)
-    return v, t, where
+    return v, t, None
+
+
+def _finder(xy: NDArray[np.float64], tri: NDArray[np.int64]):
+    from matplotlib.tri import Triangulation
+
+    return Triangulation(xy[:, 0], xy[:, 1], tri).get_trifinder()
 
 
 def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField | None,
-                    plane_factor: float, min_angle: float = 28.0):
+                    plane_factor: float, min_angle: float = 28.0, replane: bool = True):
     """Step 1: the kept facets with the slice planes re-triangulated.
 
     Returns points (old + new), facet faces, and per face the cells on both sides.
@@ -613,11 +616,25 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
                     h = np.minimum(h, np.minimum(size(p3, ra), size(p3, rb)))
             return area_of(h)
 
-        v, t, where = _refine_plane(xy, lf, seg, max_area, min_angle)
+        # Points inside the plane, within one region (not on a segment, not on a cap or
+        # an interface face), are not part of the geometry: re-triangulate without them.
+        keep_v = np.ones(len(used), bool)
+        if replane:
+            keep_v[:] = False
+            keep_v[seg.ravel()] = True
+            surf_face = (r0[sel] != r1[sel])
+            keep_v[lf[surf_face].ravel()] = True
+        kidx = np.flatnonzero(keep_v)
+        kloc = np.full(len(used), -1)
+        kloc[kidx] = np.arange(len(kidx))
+        v, t, _ = _refine_plane(xy[kidx], None, kloc[seg], max_area, min_angle)
+        finder_old = _finder(xy, lf)
+        cc = v[t].mean(axis=1)
+        where = np.asarray(finder_old(cc[:, 0], cc[:, 1]), np.int64)
         inside = where >= 0
         t, where = t[inside], where[inside]
-        new_xy = v[len(xy):]
-        gid = np.r_[used, n_new + np.arange(len(new_xy))]
+        new_xy = v[len(kidx):]
+        gid = np.r_[used[kidx], n_new + np.arange(len(new_xy))]
         n_new += len(new_xy)
         points.append(np.c_[new_xy, np.full(len(new_xy), z0)])
         out_faces.append(gid[t])
