@@ -166,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         spacing = 0.4 if args.quick else 0.25
         ct = tooth.ct_volume(spacing)
         img2 = render_scene(mesh, volumes=ct, tf="teeth", mode="dvr", clip=clip,
-                            clip_mesh=False, mesh_opacity=1.0, size=size,
+                            clip_mesh=True, mesh_opacity=0.5, size=size,
                             out=out / "tooth_in_ct.png")
         report["render"] = {"tooth_stress.png": _jsonable(img1.info),
                             "tooth_in_ct.png": _jsonable(img2.info)}

@@ -6,6 +6,9 @@ Functions are imported from their modules on first use:
 - :func:`verify` (``meshing.verify``): the properties P1–P11 of a mesh against its stack.
 - :func:`tet_quality` (``meshing.quality``): per-tet quality measures.
 - :func:`improve` (``meshing.improve``): better shapes, geometry kept.
+
+The first three share their module's name, so they are imported eagerly: a lazy name would
+be shadowed by the submodule as soon as the submodule is imported.
 """
 
 from __future__ import annotations
@@ -13,16 +16,17 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from slicefem.meshing.improve import improve
+from slicefem.meshing.reconstruct import reconstruct
+from slicefem.meshing.verify import verify
+
 _LAZY = {
-    "reconstruct": "reconstruct",
-    "verify": "verify",
     "tet_quality": "quality",
     "quality_summary": "quality",
-    "improve": "improve",
     "boundary_patches": "patches",
 }
 
-__all__ = sorted(_LAZY)
+__all__ = sorted([*_LAZY, "improve", "reconstruct", "verify"])
 
 
 def __getattr__(name: str) -> Any:
