@@ -31,6 +31,8 @@ FRAME_VERTICES = 24
 #: Jitter of free Steiner points, as a fraction of the spacing, and its seed.
 JITTER = 0.05
 JITTER_SEED = 20261212
+#: Void points keep this clearance (times the spacing) from the target contours.
+VOID_CLEARANCE = 0.5
 #: Minimum angle (degrees) of Triangle's quality refinement.
 MIN_ANGLE = 25
 
@@ -238,7 +240,7 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
     cc = cc[(fd >= fill) & (ft < fill)]
     if len(cc) == 0:
         return cc
-    cc = cc[_contour_distance(target, cc, spacing) >= 0.5 * spacing]
+    cc = cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing]
     cell = np.floor(cc / (0.5 * spacing)).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
     return cc[np.sort(first)]
