@@ -365,6 +365,13 @@ def test_single_region_mesh_is_compared_with_the_union_of_labels():
     assert rep["P3"].passed and rep["P3"].figures["compared"] == "union of labels"
 
 
+def test_verify_is_reachable_as_function_and_module_attribute():
+    import slicefem.meshing as meshing
+
+    f = meshing.verify
+    assert callable(f) and callable(f.verify)
+
+
 def test_empty_mesh_fails_cleanly(cylinder):
     _, stack = cylinder
     rep = verify(TetMesh(np.zeros((0, 3)), np.zeros((0, 4), np.int64)), stack)
@@ -436,8 +443,9 @@ def test_cli_check_without_contours_and_bad_input(cylinder_files, capsys, tmp_pa
 
 
 def test_compiled_geometry_kernel_matches_the_array_version(cylinder, monkeypatch):
-    from slicefem.meshing import verify as vmod
+    import sys
 
+    vmod = sys.modules["slicefem.meshing.verify"]
     mesh, _ = cylinder
     monkeypatch.setattr(vmod, "_geometry_kernel", lambda m: None)
     ref = vmod._tet_geometry(mesh.points, mesh.tets)

@@ -156,7 +156,7 @@ class VerificationReport:
                  f"({c.get('n_points', 0)} points, {c.get('n_tets', 0)} tets, "
                  f"{c.get('n_surface_faces', 0)} surface faces, {c.get('n_slices', 0)} slices, "
                  f"{self.time_s:.2f} s)"]
-        for key, p in self.properties.items():
+        for p in self.properties.values():
             lines.append(f"  {p.name:<28} {'ok  ' if p.passed else 'FAIL'}  {p.message}")
             if not p.passed and p.where:
                 w = p.where[0]
@@ -183,7 +183,8 @@ class VerificationReport:
             raise VerificationError(f"{p.name} failed: {p.message}{at}{more}", report=self)
 
     def __repr__(self) -> str:
-        return (f"<VerificationReport: {'passed' if self.passed else 'FAILED ' + ','.join(self.failed)}"
+        state = "passed" if self.passed else "FAILED " + ",".join(self.failed)
+        return (f"<VerificationReport: {state}"
                 f", {self.counts.get('n_tets', 0)} tets>")
 
 
@@ -327,9 +328,15 @@ def _geometry_kernel_py(pts, tets, ef, ve):  # noqa: ANN001, ANN202
         e2x, e2y, e2z = pts[c, 0] - pts[a, 0], pts[c, 1] - pts[a, 1], pts[c, 2] - pts[a, 2]
         e3x, e3y, e3z = pts[d, 0] - pts[a, 0], pts[d, 1] - pts[a, 1], pts[d, 2] - pts[a, 2]
         # outward normals of the faces opposite vertices 1, 2, 3 (and 0 = minus their sum)
-        n[1, 0], n[1, 1], n[1, 2] = e3y * e2z - e3z * e2y, e3z * e2x - e3x * e2z, e3x * e2y - e3y * e2x
-        n[2, 0], n[2, 1], n[2, 2] = e1y * e3z - e1z * e3y, e1z * e3x - e1x * e3z, e1x * e3y - e1y * e3x
-        n[3, 0], n[3, 1], n[3, 2] = e2y * e1z - e2z * e1y, e2z * e1x - e2x * e1z, e2x * e1y - e2y * e1x
+        n[1, 0] = e3y * e2z - e3z * e2y
+        n[1, 1] = e3z * e2x - e3x * e2z
+        n[1, 2] = e3x * e2y - e3y * e2x
+        n[2, 0] = e1y * e3z - e1z * e3y
+        n[2, 1] = e1z * e3x - e1x * e3z
+        n[2, 2] = e1x * e3y - e1y * e3x
+        n[3, 0] = e2y * e1z - e2z * e1y
+        n[3, 1] = e2z * e1x - e2x * e1z
+        n[3, 2] = e2x * e1y - e2y * e1x
         for j in range(3):
             n[0, j] = -(n[1, j] + n[2, j] + n[3, j])
         det[t] = -(e1x * n[1, 0] + e1y * n[1, 1] + e1z * n[1, 2])
@@ -373,7 +380,8 @@ def _geometry_kernel(m: int):  # noqa: ANN202
     return _KERNEL[0]
 
 
-def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64], max_exact: int = 20000):  # noqa: ANN201
+def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: ANN201
+                  max_exact: int = 20000):
     """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
     (radians, at the 6 local edges) and solid angles (steradians, at the 4 corners).
 
@@ -942,7 +950,8 @@ def _stack_regions(mesh: TetMesh, stack: ContourStack) -> NDArray[np.int64]:
     return region
 
 
-def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, patol, rtol,  # noqa: ANN001
+def _check_sections(pts, tets, region, stack, centre, bfaces, bowner,  # noqa: ANN001
+                    atol, patol, rtol,  # noqa: ANN001
                     allow_terraces):  # noqa: ANN001, ANN202
     zs = stack.z
     n_lab = stack.n_regions
@@ -1033,7 +1042,8 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol, pato
             "per_slice": per_slice}
     bad3 = [d for d in per_slice if d["area_rel_error"] > rtol or d["symdiff_rel"] > rtol]
     if ok3:
-        msg3 = f"{len(per_slice)} sections, max area error {worst_rel:.1e}, sym. diff {worst_sym:.1e}"
+        msg3 = (f"{len(per_slice)} sections, max area error {worst_rel:.1e}, "
+                f"sym. diff {worst_sym:.1e}")
     else:
         d = max(bad3, key=lambda d: d["symdiff_rel"] + d["area_rel_error"])
         msg3 = (f"{len(bad3)} of {len(per_slice)} sections differ; worst slice {d['slice']} "
@@ -1125,7 +1135,8 @@ def _edge_codes(faces: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
-def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid, centre, *,  # noqa: ANN001, ANN202
+def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid,  # noqa: ANN001, ANN202
+                    centre, *,
                     multi):  # noqa: ANN001
     """P5 and P6 on the whole mesh and, with several regions, per region.
 
@@ -1137,7 +1148,7 @@ def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid, centre,
     4π (one closed star); a surface vertex has exactly one umbrella (connected fan of
     surface faces) and solid angle sum < 4π.
     """
-    n, m = len(pts), len(tets)
+    n = len(pts)
     ta, tb = sa // 4, sb // 4
     bfaces = fall[bslots]
     bowner = bslots // 4
@@ -1238,7 +1249,8 @@ def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid, centre,
     return p5, p6, surf
 
 
-def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre, exp_comp, exp_genus):  # noqa: ANN001, ANN202
+def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre,  # noqa: ANN001, ANN202
+                    exp_comp, exp_genus):  # noqa: ANN001
     m = len(tets)
     ta, tb = sa // 4, sb // 4
     comp = _n_components(m, ta, tb)
@@ -1330,3 +1342,9 @@ def _check_volume(vol, region, stack, band):  # noqa: ANN001, ANN202
            "band": band, "per_label": vols}
     msg = f"volume {total:.6g} vs trapezoid {expected:.6g} ({100 * rel:+.1f}%)"
     return PropertyResult("P10 volume sanity", ok, fig, msg, [])
+
+
+# ``from slicefem.meshing import verify`` gives this *function* in a fresh process (the
+# package maps the name lazily) but the *module* once the module was imported; callers that
+# then write ``verify.verify(...)`` work either way with this alias.
+verify.verify = verify  # type: ignore[attr-defined]
