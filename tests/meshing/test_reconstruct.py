@@ -298,3 +298,11 @@ def test_tooth_phantom_three_labels():
     for i, lab in enumerate(st.labels):
         band = float((h * 0.5 * (a[1:, i] + a[:-1, i])).sum())
         assert 0.8 * band <= r.report["volumes"][lab] <= 1.2 * band
+
+
+def test_workers_do_not_change_the_result():
+    st = ContourStack.from_arrays([0, 0.5, 1.0, 1.5], [[circle(1, 24)], [circle(0.8, 20, 0.2)],
+                                                        [circle(0.5, 16)], [circle(0.4, 16)]])
+    a = reconstruct(st, verify=False).mesh
+    b = reconstruct(st, verify=False, workers=2).mesh
+    assert np.array_equal(a.tets, b.tets) and np.array_equal(a.points, b.points)

@@ -218,6 +218,7 @@ def reconstruct(
     levels: str | int = "auto",
     progress: bool = False,
     verify: bool = True,
+    workers: int = 1,
     _debug: dict | None = None,
 ) -> Reconstruction:
     """Tetrahedral mesh of the solid bounded by a stack of contours, slice-exact.
@@ -238,6 +239,10 @@ def reconstruct(
     verify : bool, default: True
         Run :func:`slicefem.meshing.verify.verify` (when that module is present) and
         raise :class:`VerificationError` if a property fails.
+    workers : int, default: 1
+        Processes for the slab Delaunay triangulations (slabs are independent); 0 means
+        ``min(2, cpu count)`` for stacks with many points. The result does not depend on
+        it (measured: no gain on a loaded 2-core machine, so off by default).
 
     Returns
     -------
@@ -295,8 +300,10 @@ def reconstruct(
 
         bar = tqdm(total=n_slabs, desc="slabs", unit="slab", leave=False)
     while True:
-        for k in sorted(dirty):
-            slab_tets[k] = delaunay_3(_slab_points(S, z, k))
+        todo = sorted(dirty)
+        for k, tets in zip(todo, _delaunay_slabs([_slab_points(S, z, k) for k in todo],
+                                                 workers)):
+            slab_tets[k] = tets
             if bar is not None and rounds == 0:
                 bar.update(1)
         tc = time.perf_counter()
@@ -542,6 +549,27 @@ def _flat(p, v):  # noqa: ANN001, ANN202
     e = np.stack([a, b, c, q[:, 2] - q[:, 1], q[:, 3] - q[:, 1], q[:, 3] - q[:, 2]], 1)
     lmax = np.sqrt((e * e).sum(-1).max(1))
     return vol6 < FLAT * lmax**3
+
+
+#: Below this many slab points in total, the slab triangulations run in-process.
+PARALLEL_MIN_POINTS = 60_000
+
+
+def _delaunay_slabs(point_sets, workers):  # noqa: ANN001, ANN202
+    """:func:`delaunay_3` of each point set, in a process pool when worth it."""
+    import os
+
+    total = sum(len(p) for p in point_sets)
+    if not workers:
+        workers = min(2, os.cpu_count() or 1) if total >= PARALLEL_MIN_POINTS else 1
+    if workers <= 1 or len(point_sets) < 2:
+        return [delaunay_3(p) for p in point_sets]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        return list(pool.map(delaunay_3, point_sets, chunksize=max(1, len(point_sets) // (4 * workers))))
 
 
 def _tri_key_sorted(t, n):  # noqa: ANN001, ANN202
