@@ -89,11 +89,15 @@ def worker(spec: dict) -> dict:
     repeat = int(spec.get("repeat", 1))
     best_base, best_rec = None, None
     for _ in range(repeat):
+        c0 = time.process_time()
         base = cgal_slab_delaunay(stack)
+        base["cpu"] = time.process_time() - c0
         if best_base is None or base["total"] < best_base["total"]:
             best_base = base
         try:
+            c0 = time.process_time()
             rec = reconstruct(stack, verify=False)
+            rec.report["times"]["cpu"] = time.process_time() - c0
         except Exception as err:  # report, do not hide
             out["error"] = f"{type(err).__name__}: {err}"
             out["baseline"] = best_base
@@ -108,9 +112,10 @@ def worker(spec: dict) -> dict:
     mesh = best_rec.mesh
     out["tets"] = mesh.n_tets
     out["points"] = mesh.n_points
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rep = verify(mesh, stack)
     out["verify_time"] = time.perf_counter() - t0
+    out["verify_cpu"] = time.process_time() - c0
     out["verify_times"] = rep.counts.get("times", {})
     out["passed"] = rep.passed
     out["failed"] = rep.failed
@@ -177,9 +182,9 @@ def plan(quick: bool) -> dict[str, list[dict]]:
     targets = [1000, 5000, 20000, 40000] + ([] if quick else [100000, 200000])
     sizes = [{"kind": "phantom", "name": "tooth", "ppc": max(8, round(TOOTH_DEFAULT_PPC * t / 7968)),
               "repeat": 2 if t <= 20000 else 1, "target": t} for t in targets]
-    ppcs = [250, 500, 1000] + ([] if quick else [2000])
+    ppcs = [500, 1000, 2000] + ([] if quick else [4000])
     per_contour = [{"kind": "phantom", "name": "cone", "ppc": k, "slice_spacing": 1.0,
-                    "repeat": 1} for k in ppcs]
+                    "repeat": 2 if k <= 1000 else 1} for k in ppcs]
     n_sl = [15, 30, 60] + ([] if quick else [120])
     slices = [{"kind": "phantom", "name": "tooth", "slice_spacing": 20.0 / n, "repeat": 1}
               for n in n_sl]
@@ -213,15 +218,16 @@ def _name(r: dict) -> str:
 
 def table_stages(rows: list[dict]) -> str:
     head = ("| input | contour pts | slices | tets | slices s | delaunay s | classify s | "
-            "subdivide s | **total s** | CGAL bare s (insert+extract) | **ratio** | verify s "
-            "(÷ total) | verified | peak RSS MiB |")
-    lines = [head, "|" + "---|" * 14]
+            "subdivide s | **total s** | CGAL bare s (insert+extract) | **ratio** | ratio of CPU "
+            "s | verify s (÷ total, ÷ CPU) | verified | peak RSS MiB |")
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         if "error" in r:
             b = r.get("baseline", {})
             lines.append(f"| {_name(r)} | {r.get('contour_points', '–')} | {r.get('slices', '–')}"
                          f" | – | – | – | – | – | error: {r['error'][:60]} | "
-                         f"{_f(b.get('total'))} | – | – | – | {_f(r.get('peak_rss_mib'), '.0f')} |")
+                         f"{_f(b.get('total'))} | – | – | – | – | "
+                         f"{_f(r.get('peak_rss_mib'), '.0f')} |")
             continue
         t, b = r["times"], r["baseline"]
         ver = "yes" if r["passed"] else "no: " + ",".join(r["failed"])
@@ -230,7 +236,8 @@ def table_stages(rows: list[dict]) -> str:
             f"{_f(t.get('slices'))} | {_f(t.get('delaunay'))} | {_f(t.get('classify'))} | "
             f"{_f(t.get('subdivide'))} | **{_f(t['total'])}** | {_f(b['total'])} "
             f"({_f(b['insert'])}+{_f(b['extract'])}) | **{_f(t['total'] / b['total'])}** | "
-            f"{_f(r['verify_time'])} ({_f(r['verify_time'] / t['total'])}) | {ver} | "
+            f"{_f(t['cpu'] / b['cpu'])} | {_f(r['verify_time'])} "
+            f"({_f(r['verify_time'] / t['total'])}, {_f(r['verify_cpu'] / t['cpu'])}) | {ver} | "
             f"{_f(r['peak_rss_mib'], '.0f')} |")
     return "\n".join(lines)
 
@@ -243,18 +250,18 @@ def table_scaling(rows: list[dict], key: str) -> tuple[str, float, float]:
     tets = [r["tets"] for r in ok]
     e_ours, e_base, e_tets = _fit(xs, ours), _fit(xs, base), _fit(xs, tets)
     label = "points per contour" if key == "ppc" else "slices"
-    lines = [f"| {label} | contour pts | tets | total s | CGAL bare s | ratio | "
-             "time × per doubling |", "|---|---|---|---|---|---|---|"]
+    lines = [f"| {label} | contour pts | tets | total s | CGAL bare s | ratio | ratio of CPU s"
+             " | time × per doubling |", "|---|---|---|---|---|---|---|---|"]
     prev = None
     for x, r, t0, tb in zip(xs, ok, ours, base):
         dbl = "–" if prev is None else _f((t0 / prev[1]) ** (np.log(2) / np.log(x / prev[0])))
         lines.append(f"| {x} | {r['contour_points']} | {r['tets']} | {_f(t0)} | {_f(tb)} | "
-                     f"{_f(t0 / tb)} | {dbl} |")
+                     f"{_f(t0 / tb)} | {_f(r['times']['cpu'] / r['baseline']['cpu'])} | {dbl} |")
         prev = (x, t0)
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['spec'].get('ppc', '?')} | – | – | error: {r['error'][:60]} | "
-                         "– | – | – |")
+                         "– | – | – | – |")
     lines.append(f"\nlog-log exponents: reconstruction **{_f(e_ours)}** (time × "
                  f"{_f(2 ** e_ours)} per doubling), bare CGAL {_f(e_base)}, tets {_f(e_tets)}")
     return "\n".join(lines), e_ours, e_base
@@ -372,7 +379,9 @@ def main(argv: list[str] | None = None) -> int:
           f", {time.perf_counter() - t_start:.0f} s in all. Times are seconds of wall clock, best "
           "of 2 runs for inputs up to 20k points; the bare CGAL Delaunay (lower bound) is "
           "measured in the same process on the same stack. `ratio` = reconstruct total / bare "
-          "CGAL (target ≤ 3). verify is run separately after the reconstruction.", "",
+          "CGAL (target ≤ 3); `ratio of CPU s` divides process CPU times instead (robust when "
+          "other jobs share the cores). verify is run separately after the reconstruction.",
+          "",
           "## 1. Stage times against the bare CGAL Delaunay", "", "### Phantoms", "",
           table_stages(results["phantoms"]), "", "### Input size (tooth phantom, more points "
           "per contour)", "", table_stages(results["sizes"]), "",
