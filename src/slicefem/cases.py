@@ -20,6 +20,7 @@ name                       what it stresses
 ``annulus``                a tube: genus 1
 ``cavity``                 a hole that appears and disappears again: a closed cavity
 ``tooth``                  the tooth phantom, 3 nested labels (enamel ⊃ dentin ⊃ pulp)
+``tooth_coarse``           the same with 12 points per contour (coarse polygons, thin layers)
 ``pixel_mask``             contours traced along pixel edges of a mask: integer coordinates,
                            cocircular points everywhere
 ``fine_contours``          2,000-point contours (the quadratic slab case without interior
@@ -306,6 +307,9 @@ CASES: dict[str, Case] = {c.name: c for c in [
     _case("annulus", _annulus, 1, 1, "a tube of radii 1 and 0.5 in 5 slices"),
     _case("cavity", _cavity, 1, 0, ""),
     _case("tooth", _tooth, 1, 0, "phantom molar, 3 labels, ~8k contour points", slow=True),
+    Case("tooth_coarse", _tooth, 1, 0, "tooth phantom with 12 points per contour: coarse, "
+         "strongly dissimilar polygons between neighbouring slices", True,
+         {"points_per_contour": 12}),
     _case("pixel_mask", _pixel_mask, 1, 0, "staircase contours of a drifting ellipse mask"),
     _case("fine_contours", _fine_contours, 1, 0, "three 2,000-point circles", slow=True),
     _case("thin_slices", _thin_slices, 1, 0, "slices 0.002 apart under a diameter of 2"),
