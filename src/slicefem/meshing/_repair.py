@@ -358,24 +358,20 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
     from slicefem.meshing._classify import EXTERNAL, INTERNAL
 
     stats = {"pinched": 0, "fixed": 0, "left": 0}
-    # only whole closed rings of anchored cross edges (renumbered locally)
-    keep = (anchor.any(0) & rings.closed)[rings.edge]
-    sel_inc = np.flatnonzero(keep)
-    N = len(sel_inc)
-    if N == 0:
-        return stats
-    local = np.full(len(rings.parent), -1, np.int64)
-    local[sel_inc] = np.arange(N)
-    parent = rings.parent[sel_inc]
-    edge = rings.edge[sel_inc]
-    succ = local[np.maximum(rings.succ[sel_inc], 0)]
-    has = (rings.succ[sel_inc] >= 0) & (succ >= 0)
-    inc = np.arange(N)
-    R = own_lo.shape[0]
-    for j in range(R):
-        an = anchor[j][edge]
-        if not an.any():
+    for j in range(own_lo.shape[0]):
+        # only whole closed rings of cross edges anchored at this level, renumbered
+        sel_inc = np.flatnonzero((anchor[j] & rings.closed)[rings.edge])
+        N = len(sel_inc)
+        if N == 0:
             continue
+        local = np.full(len(rings.parent), -1, np.int64)
+        local[sel_inc] = np.arange(N)
+        parent = rings.parent[sel_inc]
+        edge = rings.edge[sel_inc]
+        succ = local[np.maximum(rings.succ[sel_inc], 0)]
+        has = (rings.succ[sel_inc] >= 0) & (succ >= 0)
+        inc = np.arange(N)
+        node_edge = np.r_[edge, edge]
         for want in (True, False):
             kl = (lo[parent] > j) == want
             ku = (up[parent] > j) == want
@@ -388,8 +384,7 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
             c_ = np.r_[s[e1], N + s[e2], N + inc[e3]]
             g = coo_matrix((np.ones(len(r_)), (r_, c_)), shape=(2 * N, 2 * N))
             _, comp = connected_components(g, directed=False)
-            node_edge = np.r_[edge, edge]
-            sel = np.r_[kl, ku] & np.r_[an, an]
+            sel = np.r_[kl, ku]
             if not sel.any():
                 continue
             ne, cs = node_edge[sel], comp[sel]

@@ -355,6 +355,7 @@ def reconstruct(
     tets_out, region_out, slab_out, layer_out = [], [], [], []
     per_slab = []
     t_sub = 0.0
+    t_repair = 0.0
     for k in range(n_slabs):
         tc = time.perf_counter()
         nA = len(S[k].xy)
@@ -386,8 +387,10 @@ def reconstruct(
         n_peel = int((flat & ~(lower[0] | upper[0])).sum())
         level_lower = lower.sum(0)
         level_upper = upper.sum(0)
+        tr = time.perf_counter()
         rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
                       np.concatenate([CA.vert_cls, CB.vert_cls], axis=1))
+        t_repair += time.perf_counter() - tr
         lower, upper = level_lower > 0, level_upper > 0
         n_flat_kept = int((flat & (lower | upper)).sum())
         t_classify += time.perf_counter() - tc
@@ -432,7 +435,8 @@ def reconstruct(
                          "slivers_kept": n_flat_kept,
                          **rep})
         t_sub += time.perf_counter() - ts
-    times["classify"] = t_classify
+    times["classify"] = t_classify - t_repair
+    times["repair"] = t_repair
     ts = time.perf_counter()
     points = np.concatenate(pts)
     tets = np.concatenate(tets_out) if tets_out else np.empty((0, 4), np.int64)
