@@ -203,7 +203,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes only (~1-2 min)")
     ap.add_argument("--no-peer", action="store_true", help="skip scikit-fem")
+    ap.add_argument("--from-log", metavar="FILE",
+                    help="rebuild the report from the stderr log of an interrupted run")
     args = ap.parse_args(argv)
+    if args.from_log:
+        rows, cyl_rows, wall = parse_log(Path(args.from_log))
+        md = report(rows, cyl_rows, args.quick, wall, float("nan"))
+        md += ("\n(Rebuilt from the log of a run stopped before its end: the rows above are "
+               "the cases it finished.)\n")
+        suffix = "_quick" if args.quick else ""
+        (RESULTS / f"solver{suffix}.md").write_text(md)
+        plot(rows, cyl_rows, RESULTS / f"solver{suffix}.png")
+        print(md)
+        return 0
     os.environ.setdefault("MPLBACKEND", "Agg")
     if args.quick:
         ladder = {"P1": [14, 26], "P2": [7, 13]}          # ≈ 10 k, 60 k DOFs
@@ -245,6 +257,33 @@ def main(argv=None) -> int:
     plot(rows, cyl_rows, RESULTS / f"solver{suffix}.png")
     print(md)
     return 0
+
+
+def parse_log(path: Path):
+    """Rows of a run from its stderr progress lines."""
+    import ast
+    import re
+
+    def lit(text):
+        v = ast.literal_eval(text.replace("nan", "None"))
+        return {k: (float("nan") if x is None else x) for k, x in v.items()}
+
+    rows, cyl_rows, wall = [], [], 0.0
+    for line in path.read_text().splitlines():
+        m = re.match(r"\[\s*(\d+) s\] (P\d) n=(\d+): ours (\{.*?\}) \| skfem (\{.*?\}) \| "
+                     r"(\{.*\})$", line)
+        if m:
+            extra = ast.literal_eval(m.group(6).replace("nan", "None")) or {}
+            rows.append((m.group(2), int(m.group(3)), lit(m.group(4)), lit(m.group(5)),
+                         {k: {kk: (float("nan") if vv is None else vv) for kk, vv in v.items()}
+                          for k, v in extra.items()}))
+            wall = float(m.group(1))
+            continue
+        m = re.match(r"\[\s*(\d+) s\] cylinder nu=([\d.]+) (P\d) n=(\d+): (\{.*\})$", line)
+        if m:
+            cyl_rows.append((float(m.group(2)), m.group(3), int(m.group(4)), lit(m.group(5))))
+            wall = float(m.group(1))
+    return rows, cyl_rows, wall
 
 
 def report(rows, cyl_rows, quick, wall, load0) -> str:

@@ -21,7 +21,9 @@ Richer keys:
 
 * ``mesh`` may be a table: ``{generator = "annulus" | "box", ...}`` (the arguments of
   :func:`~slicefem.simulation.meshgen.annulus_mesh` / ``box_mesh``), or ``{phantom = "tooth"}``
-  (the phantom's contours reconstructed on the fly), or ``{file = "m.vtu"}``;
+  (the phantom's contours reconstructed on the fly; ``stack = {...}`` and
+  ``reconstruct = {...}`` pass options to ``Phantom.stack`` and ``reconstruct``), or
+  ``{file = "m.vtu"}``;
   ``labels = [...]`` keeps only those regions.
 * Selections (supports and loads): ``where`` (a boundary face is selected when all its
   vertices satisfy it; variables ``x, y, z, r`` and ``xmin … zmax`` of the mesh bounds),
@@ -138,8 +140,9 @@ def scene_mesh(scene: Mapping[str, Any], base: Path) -> TetMesh:
         if "phantom" in spec:
             from slicefem import phantoms
 
-            args = {k: v for k, v in spec.items() if k not in ("phantom", "reconstruct")}
-            stack = phantoms.get(spec["phantom"], **args).stack()
+            args = {k: v for k, v in spec.items()
+                    if k not in ("phantom", "reconstruct", "stack")}
+            stack = phantoms.get(spec["phantom"], **args).stack(**dict(spec.get("stack", {})))
         else:
             from slicefem.io import read_contours
 
