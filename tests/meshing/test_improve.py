@@ -7,7 +7,9 @@ import pytest
 
 from slicefem.contours import ContourStack
 from slicefem.mesh import TetMesh, check_mesh
-from slicefem.meshing import improve as imp
+import importlib
+
+imp = importlib.import_module("slicefem.meshing.improve")  # the package exports the function under this name
 from slicefem.meshing.improve import (constraint_faces, geometric_bound, improve, kept_geometry,
                                       smooth_interior)
 from slicefem.meshing.quality import tet_quality

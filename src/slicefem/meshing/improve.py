@@ -1030,12 +1030,14 @@ def improve(
     if tolerance is not None:
         if stack is None:
             raise InputError("a tolerance needs the contour stack (--contours)")
-        from slicefem.meshing.reconstruct import reconstruct
+        import importlib
+
+        reconstruct = importlib.import_module("slicefem.meshing.reconstruct").reconstruct
 
         stack, deviation = simplify_stack(stack, tolerance)
         if progress:
             progress("reconstruct")
-        mesh = reconstruct(stack).mesh
+        mesh = reconstruct(stack, verify=False).mesh  # every result is verified below
     planes = slice_planes(mesh, stack)
     steps: list[dict[str, Any]] = []
 

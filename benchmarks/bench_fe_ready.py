@@ -1,0 +1,394 @@
+"""FE-ready meshes side by side: ours (raw and improved) against the usual routes.
+
+On the same contour stacks:
+
+* **ours raw**: ``reconstruct(stack).mesh`` (slice-exact);
+* **ours improved**: ``improve(raw, stack)`` (geometry kept, verified);
+* **MC → TetGen -pq**: ``baselines.rasterised_pipeline`` (rasterise one voxel layer per
+  slice, marching cubes, TetGen with quality);
+* **MC → gmsh**: the same marching-cubes surface, remeshed by gmsh (classify, parametrise,
+  Frontal-Delaunay 2D), Delaunay 3D with the Netgen optimiser;
+* **MC → fTetWild**: the same surface through ``pytetwild``.
+
+Figures: time, tet count, min / 1st percentile / median of the minimum dihedral angle, min
+radius ratio, slice error (``verify``'s P3: the largest relative area error and symmetric
+difference of the sections at the input slices), Hausdorff distance to the analytic surface
+(2D Hausdorff of the mesh surface's sections with the analytic sections, at 3 heights per
+slab between the first and last slice; phantoms only), and the void check (the fraction of
+sample points of the void, e.g. the pulp when only enamel and dentin are modelled, that lie
+inside the mesh: 0 when the cavity stays hollow).
+
+Run ``.venv/bin/python benchmarks/bench_fe_ready.py --quick`` (a few minutes; add
+``--cases NAME,...`` to choose). Writes ``benchmarks/results/fe_ready[_quick].md``,
+``.png`` and ``.json`` (or into ``$SLICEFEM_BENCH_OUT``) and prints the markdown.
+Timings on a shared machine are noisy; the ratios are measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+
+# ----------------------------------------------------------------------------- inputs
+def build_stacks(quick: bool, names: list[str] | None):
+    """(name, stack, phantom or None, void label id in phantom or None, pixel)."""
+    from slicefem import phantoms
+    from slicefem.cases import CASES
+    from slicefem.meshing.select import select
+
+    out = []
+    tooth = phantoms.get("tooth")
+    st = tooth.stack() if quick else tooth.stack(points_per_contour=192)
+    pulp = tooth.labels.index("pulp") + 1
+    out.append(("tooth (enamel+dentin, pulp void)", select(st, labels=["enamel", "dentin"]),
+                tooth, pulp, 0.1))
+    cyl = phantoms.get("cylinder")
+    out.append(("cylinder phantom", cyl.stack(), cyl, None, 0.2))
+    for case in (["annulus", "y_split"] if quick else ["annulus", "y_split", "cone", "cavity",
+                                                        "two_to_two", "pixel_mask"]):
+        out.append((f"case {case}", CASES[case].build(), None, None, 0.02))
+    if names:
+        out = [o for o in out if any(n in o[0] for n in names)]
+    return out
+
+
+# ----------------------------------------------------------------------------- methods
+def mc_surface(stack, pixel: float):
+    """Rasterise (one voxel layer per slice) → marching cubes, as ``baselines`` does."""
+    from skimage.measure import marching_cubes
+
+    zs = stack.z
+    h = np.diff(zs)
+    b = stack.bounds
+    x = np.arange(b[0] - pixel, b[3] + 2 * pixel, pixel)
+    y = np.arange(b[1] - pixel, b[4] + 2 * pixel, pixel)
+    X, Y = np.meshgrid(x, y)
+    vol = np.zeros((stack.n_slices + 2, len(y), len(x)), np.float32)
+    for k, s in enumerate(stack.slices):
+        vol[k + 1] = s.region_at(X, Y) > 0
+    dz = float(h.mean())
+    verts, faces, _, _ = marching_cubes(vol, 0.5, spacing=(dz, pixel, pixel))
+    verts = np.c_[verts[:, 2] + x[0], verts[:, 1] + y[0], verts[:, 0] + zs[0] - dz]
+    return verts, faces.astype(np.int64)
+
+
+def _orient(p, t):
+    t = np.asarray(t, np.int64).copy()
+    v = np.einsum("ij,ij->i", p[t[:, 1]] - p[t[:, 0]], np.cross(p[t[:, 2]] - p[t[:, 0]], p[t[:, 3]] - p[t[:, 0]]))
+    t[v < 0] = t[v < 0][:, [0, 2, 1, 3]]
+    return t[v != 0]
+
+
+def gmsh_on_surface(verts, faces, size: float):
+    """gmsh: classify the surface, remesh it, Delaunay 3D + Netgen optimiser (one volume
+    bounded by every surface loop, so enclosed cavities stay hollow)."""
+    import gmsh
+
+    from slicefem.mesh import TetMesh
+
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("mc")
+        gmsh.model.addDiscreteEntity(2, 1)
+        gmsh.model.mesh.addNodes(2, 1, list(range(1, len(verts) + 1)), verts.ravel().tolist())
+        gmsh.model.mesh.addElementsByType(1, 2, [], (faces + 1).ravel().tolist())
+        gmsh.model.mesh.classifySurfaces(40 * np.pi / 180, True, True, np.pi)
+        gmsh.model.mesh.createGeometry()
+        surfs = [s[1] for s in gmsh.model.getEntities(2)]
+        loop = gmsh.model.geo.addSurfaceLoop(surfs)
+        gmsh.model.geo.addVolume([loop])
+        gmsh.model.geo.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", size / 3)
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.option.setNumber("Mesh.Algorithm3D", 1)
+        gmsh.option.setNumber("Mesh.Optimize", 1)
+        gmsh.option.setNumber("Mesh.OptimizeNetgen", 1)
+        gmsh.model.mesh.generate(3)
+        nt, xyz, _ = gmsh.model.mesh.getNodes()
+        idx = np.full(int(nt.max()) + 1, -1)
+        idx[nt.astype(int)] = np.arange(len(nt))
+        p = xyz.reshape(-1, 3)
+        tets = []
+        for _, tag in gmsh.model.getEntities(3):
+            _, en = gmsh.model.mesh.getElementsByType(4, tag)
+            tets.append(idx[en.astype(int)].reshape(-1, 4))
+    finally:
+        gmsh.finalize()
+    t = _orient(p, np.concatenate(tets))
+    used = np.unique(t)
+    remap = np.full(len(p), -1)
+    remap[used] = np.arange(len(used))
+    return TetMesh(p[used], remap[t])
+
+
+def ftetwild_on_surface(verts, faces, edge: float):
+    import pytetwild
+
+    from slicefem.mesh import TetMesh
+
+    diag = float(np.linalg.norm(np.ptp(verts, axis=0)))
+    p, t = pytetwild.tetrahedralize(verts.astype(np.float64), faces.astype(np.int32),
+                                    edge_length_fac=max(edge / diag, 1e-3), quiet=True)
+    t = _orient(p, t)
+    used = np.unique(t)
+    remap = np.full(len(p), -1)
+    remap[used] = np.arange(len(used))
+    return TetMesh(p[used], remap[t])
+
+
+# ----------------------------------------------------------------------------- measures
+def surface_sections(mesh, z: float):
+    """Segments of the mesh's boundary surface cut by the plane at height z, (k, 2, 2)."""
+    s = mesh.surface()
+    tri = s.points[s.faces]
+    d = tri[:, :, 2] - z
+    cross = (d.min(axis=1) < 0) & (d.max(axis=1) > 0)
+    tri, d = tri[cross], d[cross]
+    segs = []
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        m = (d[:, i] < 0) != (d[:, j] < 0)
+        t = d[:, i] / np.where(m, d[:, i] - d[:, j], 1.0)
+        segs.append(np.where(m[:, None], tri[:, i, :2] + t[:, None] * (tri[:, j, :2] - tri[:, i, :2]), np.nan))
+    pts = np.stack(segs, axis=1)  # (k, 3, 2) with one NaN row
+    ok = ~np.isnan(pts[:, :, 0])
+    out = np.array([pts[k][ok[k]][:2] for k in range(len(pts)) if ok[k].sum() >= 2])
+    return out.reshape(-1, 2, 2)
+
+
+def _dense(segs, step):
+    if len(segs) == 0:
+        return np.zeros((0, 2))
+    a, b = segs[:, 0], segs[:, 1]
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(int))
+    t = np.concatenate([np.arange(k) / k for k in n])
+    rep = np.repeat(np.arange(len(segs)), n)
+    return a[rep] + t[:, None] * (b - a)[rep]
+
+
+def section_hausdorff(mesh, phantom, labels, zs, step):
+    """Max over heights of the 2D Hausdorff distance between mesh and analytic sections."""
+    import shapely
+    from scipy.spatial import cKDTree
+
+    from slicefem.contours import ContourStack
+
+    worst = 0.0
+    for z in zs:
+        sec = phantom.section(float(z), 4096)
+        if not sec:
+            continue
+        one = ContourStack.from_arrays([float(z)], [[lp for _, lp in sec]], [[lab for lab, _ in sec]],
+                                       label_order=list(phantom.labels)).slices[0]
+        ids = [i + 1 for i, lab in enumerate(phantom.labels) if lab in labels]
+        geom = shapely.union_all([g for r, g in one.region_polygons().items() if r in ids])
+        ring_segs = []
+        for ring in shapely.get_parts(shapely.get_parts(geom.boundary)):
+            c = shapely.get_coordinates(ring)
+            ring_segs.append(np.stack([c[:-1], c[1:]], axis=1))
+        if not ring_segs:
+            continue
+        a_pts = _dense(np.concatenate(ring_segs), step)
+        m_pts = _dense(surface_sections(mesh, z), step)
+        if len(m_pts) == 0:
+            return float("inf")
+        d1 = cKDTree(m_pts).query(a_pts)[0].max()
+        d2 = cKDTree(a_pts).query(m_pts)[0].max()
+        worst = max(worst, float(d1), float(d2))
+    return worst
+
+
+def void_fraction(mesh, phantom, void_id, stack, n=20000, seed=0):
+    """Fraction of random points of the void region (between the first and last slice)
+    that lie inside the mesh (fast winding number of its boundary)."""
+    import igl
+
+    rng = np.random.default_rng(seed)
+    b = stack.bounds
+    pts = np.c_[rng.uniform(b[0], b[3], n * 20), rng.uniform(b[1], b[4], n * 20),
+                rng.uniform(stack.z[0], stack.z[-1], n * 20)]
+    inv = phantom.region_at(pts[:, 0], pts[:, 1], pts[:, 2]) == void_id
+    q = pts[inv][:n]
+    if len(q) == 0:
+        return float("nan")
+    s = mesh.surface()
+    w = igl.fast_winding_number(np.ascontiguousarray(s.points), np.ascontiguousarray(s.faces), q)
+    return float((np.abs(w) > 0.5).mean())
+
+
+def measure(name, mesh, seconds, stack, phantom, void_id, labels):
+    from slicefem.meshing.quality import tet_quality
+    from slicefem.meshing.verify import verify
+
+    q = tet_quality(mesh)
+    rep = verify(mesh, stack)
+    p3 = rep["P3"].figures
+    zs = stack.z
+    mids = np.concatenate([zs[:-1] + f * np.diff(zs) for f in (0.23, 0.51, 0.77)])  # off vertices
+    row = {
+        "method": name, "time_s": seconds, "n_tets": int(mesh.n_tets),
+        "min_dihedral": float(q["min_dihedral"].min()),
+        "p1_dihedral": float(np.percentile(q["min_dihedral"], 1)),
+        "median_dihedral": float(np.median(q["min_dihedral"])),
+        "min_radius_ratio": float(q["radius_ratio"].min()),
+        "slice_area_err": float(p3.get("max_area_rel_error", np.nan)),
+        "slice_symdiff": float(p3.get("max_symdiff_rel", np.nan)),
+        "verify": bool(rep.passed),
+        "hausdorff": (section_hausdorff(mesh, phantom, labels, mids[:: max(1, len(mids) // 30)],
+                                        step=0.01 * float(np.ptp(stack.bounds[[0, 3]])))
+                      if phantom is not None else None),
+        "void_inside": void_fraction(mesh, phantom, void_id, stack) if void_id else None,
+    }
+    return row
+
+
+def run_stack(title, stack, phantom, void_id, pixel, quick):
+    from baselines import rasterised_pipeline
+
+    from slicefem.meshing.improve import improve
+    from slicefem.meshing.reconstruct import reconstruct
+
+    labels = set(stack.labels)
+    rows = []
+    t = time.perf_counter()
+    raw = reconstruct(stack, verify=False).mesh  # verified below, with every method
+    t_raw = time.perf_counter() - t
+    rows.append(measure("ours raw", raw, t_raw, stack, phantom, void_id, labels))
+    t = time.perf_counter()
+    imp, rep = improve(raw, stack)
+    t_imp = time.perf_counter() - t
+    row = measure("ours improved", imp, t_raw + t_imp, stack, phantom, void_id, labels)
+    row["bound_min_wedge"] = rep.bound.get("min_wedge")
+    row["bound_radius_ratio"] = rep.bound.get("radius_ratio")
+    row["geometry_kept"] = bool(rep.geometry.get("kept"))
+    rows.append(row)
+    t = time.perf_counter()
+    try:
+        mc_tg, _ = rasterised_pipeline(stack, pixel)
+        rows.append(measure("MC → TetGen -pq", mc_tg, time.perf_counter() - t, stack, phantom,
+                            void_id, labels))
+    except Exception as err:  # a baseline that fails is reported, not fatal
+        rows.append({"method": "MC → TetGen -pq", "error": f"{type(err).__name__}: {str(err)[:120]}"})
+    t = time.perf_counter()
+    verts, faces = mc_surface(stack, pixel)
+    t_mc = time.perf_counter() - t
+    size = 2.5 * max(pixel, float(np.median(np.diff(stack.z))) / 2)
+    for name, fn in (("MC → gmsh (Netgen opt.)", lambda: gmsh_on_surface(verts, faces, size)),
+                     ("MC → fTetWild", lambda: ftetwild_on_surface(verts, faces, size))):
+        t = time.perf_counter()
+        try:
+            m = fn()
+            rows.append(measure(name, m, t_mc + time.perf_counter() - t, stack, phantom, void_id, labels))
+        except Exception as err:  # a baseline that fails is reported, not fatal
+            rows.append({"method": name, "error": f"{type(err).__name__}: {str(err)[:120]}"})
+    for r in rows:
+        r["stack"] = title
+    return rows
+
+
+# ----------------------------------------------------------------------------- report
+def fmt(v, f="{:.3g}"):
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float) and not np.isfinite(v):
+        return str(v)
+    return f.format(v)
+
+
+def markdown(rows):
+    lines = ["| stack | method | time (s) | × ours raw | tets | min dih. (°) | 1% dih. (°) | median | "
+             "min radius ratio | slice area err | slice sym. diff | verify | Hausdorff | void inside |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    base = {}
+    for r in rows:
+        if r["method"] == "ours raw" and "time_s" in r:
+            base[r["stack"]] = r["time_s"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['stack']} | {r['method']} | failed: {r['error']} |" + " |" * 11)
+            continue
+        ratio = r["time_s"] / base[r["stack"]] if r["stack"] in base else float("nan")
+        lines.append(
+            f"| {r['stack']} | {r['method']} | {r['time_s']:.2f} | {ratio:.2f} | {r['n_tets']} | "
+            f"{r['min_dihedral']:.2f} | {r['p1_dihedral']:.2f} | {r['median_dihedral']:.1f} | "
+            f"{r['min_radius_ratio']:.3g} | {fmt(r['slice_area_err'], '{:.1e}')} | "
+            f"{fmt(r['slice_symdiff'], '{:.1e}')} | {fmt(r['verify'])} | {fmt(r['hausdorff'], '{:.3g}')} | "
+            f"{fmt(r['void_inside'], '{:.1%}')} |")
+    return "\n".join(lines)
+
+
+def plot(rows, path):
+    from matplotlib.figure import Figure
+
+    from slicefem._atomic import atomic_path
+
+    fig = Figure(figsize=(11, 4.2), dpi=110, layout="constrained")
+    axes = fig.subplots(1, 2)
+    methods = sorted({r["method"] for r in rows if "error" not in r})
+    stacks = sorted({r["stack"] for r in rows})
+    markers = "osD^v<>p*"
+    for key, ax, lab in (("min_dihedral", axes[0], "min dihedral (°)"),
+                         ("p1_dihedral", axes[1], "1st percentile of min dihedral (°)")):
+        for mi, m in enumerate(methods):
+            pts = [(r["time_s"], r[key], stacks.index(r["stack"])) for r in rows
+                   if r.get("method") == m and "error" not in r]
+            if not pts:
+                continue
+            x, y, s = zip(*pts, strict=True)
+            ax.scatter(x, y, label=m, marker=markers[mi % len(markers)], s=40)
+        ax.set_xscale("log")
+        ax.set_xlabel("time (s), log")
+        ax.set_ylabel(lab)
+        ax.axhline(10 if key == "min_dihedral" else 25, color="grey", lw=0.8, ls="--")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("quality against time, one point per method and stack (" + ", ".join(stacks) + ")",
+                 fontsize=8)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small inputs, a few minutes")
+    ap.add_argument("--cases", help="comma-separated substrings of the stacks to run")
+    args = ap.parse_args(argv)
+    out_dir = Path(os.environ.get("SLICEFEM_BENCH_OUT", ROOT / "benchmarks" / "results"))
+    stem = "fe_ready_quick" if args.quick else "fe_ready"
+    rows = []
+    for title, stack, phantom, void_id, pixel in build_stacks(args.quick, args.cases.split(",") if args.cases else None):
+        print(f"# {title}", file=sys.stderr, flush=True)
+        rows += run_stack(title, stack, phantom, void_id, pixel, args.quick)
+    md = markdown(rows)
+    text = ("# FE-ready meshes side by side\n\n" + md + "\n\n"
+            "Time of *ours improved* includes the reconstruction. Targets (issue 6): min dihedral "
+            ">= 10°, 1st percentile >= 25°, slice sections exact (area error and symmetric "
+            "difference ~1e-12), verify passing, void empty.\n")
+    from slicefem._atomic import atomic_path
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / f"{stem}.md") as tmp:
+        tmp.write_text(text)
+    with atomic_path(out_dir / f"{stem}.json") as tmp:
+        tmp.write_text(json.dumps(rows, indent=1, default=str))
+    plot(rows, out_dir / f"{stem}.png")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
