@@ -27,6 +27,7 @@ on each facet triangle could have) so the report says what the kept geometry all
 
 from __future__ import annotations
 
+import importlib
 import logging
 import time
 from collections.abc import Callable
@@ -1030,8 +1031,6 @@ def improve(
     if tolerance is not None:
         if stack is None:
             raise InputError("a tolerance needs the contour stack (--contours)")
-        import importlib
-
         reconstruct = importlib.import_module("slicefem.meshing.reconstruct").reconstruct
 
         stack, deviation = simplify_stack(stack, tolerance)
@@ -1041,21 +1040,28 @@ def improve(
     planes = slice_planes(mesh, stack)
     steps: list[dict[str, Any]] = []
 
-    def check(m: TetMesh) -> tuple[bool, str, Any]:
-        if m.n_tets == 0:
-            return False, "empty", None
-        if (m.volumes <= 0).any():
-            return False, f"{int((m.volumes <= 0).sum())} tets not positive", None
-        g = kept_geometry(mesh, m, planes)
-        if not g["kept"]:
-            return False, f"geometry not kept: {g}", g
-        if stack is not None:
-            from slicefem.meshing.verify import verify
+    checked: dict[int, tuple[bool, str, Any, Any, TetMesh]] = {}  # holds m: ids stay unique
 
-            rep = verify(m, stack)
-            if not rep.passed:
-                return False, f"verify failed: {', '.join(rep.failed)}", g
-        return True, "ok", g
+    def check(m: TetMesh) -> tuple[bool, str, Any]:
+        if id(m) in checked:
+            return checked[id(m)][:3]
+        rep = None
+        if m.n_tets == 0:
+            out = (False, "empty", None)
+        elif (m.volumes <= 0).any():
+            out = (False, f"{int((m.volumes <= 0).sum())} tets not positive", None)
+        else:
+            g = kept_geometry(mesh, m, planes)
+            out = (True, "ok", g)
+            if not g["kept"]:
+                out = (False, f"geometry not kept: {g}", g)
+            elif stack is not None:
+                verify = importlib.import_module("slicefem.meshing.verify").verify
+                rep = verify(m, stack)
+                if not rep.passed:
+                    out = (False, f"verify failed: {', '.join(rep.failed)}", g)
+        checked[id(m)] = (*out, rep, m)
+        return out
 
     in_stats = _step_stats(mesh)
     p1_target = 25.0
@@ -1143,9 +1149,10 @@ def improve(
     ok, why, g = check(current)
     verification = None
     if stack is not None:
-        from slicefem.meshing.verify import verify
-
-        verification = verify(current, stack).to_dict()
+        rep_v = checked[id(current)][3]
+        if rep_v is None:
+            rep_v = importlib.import_module("slicefem.meshing.verify").verify(current, stack)
+        verification = rep_v.to_dict()
     after = quality_summary(current)
     report = ImproveReport(
         before=before, after=after, steps=steps, geometry=g or {}, bound=geometric_bound(current, planes),
