@@ -254,7 +254,9 @@ def test_report_and_verification():
 
 def test_verification_failure_raises(monkeypatch):
     from slicefem._errors import VerificationError
-    from slicefem.meshing import verify as vmod
+    import importlib
+
+    vmod = importlib.import_module("slicefem.meshing.verify")
 
     st = ContourStack.from_arrays([0, 1.0], [[circle(1, 16)], [circle(1, 16)]])
     wrong = ContourStack.from_arrays([0, 1.0], [[circle(2, 16)], [circle(2, 16)]])

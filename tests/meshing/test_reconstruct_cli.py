@@ -61,7 +61,9 @@ def test_bad_input_exit_2(tmp_path, capsys):
 
 
 def test_verification_failure_exit_1(stack_json, tmp_path, monkeypatch):
-    from slicefem.meshing import verify as vmod
+    import importlib
+
+    vmod = importlib.import_module("slicefem.meshing.verify")
 
     wrong = ContourStack.from_arrays([0, 1.0], [[circle(3.0)], [circle(3.0)]])
     real = vmod.verify

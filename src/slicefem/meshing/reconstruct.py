@@ -613,8 +613,10 @@ def _split_edges(sp: SlicePoints, missing: NDArray[np.int64]) -> SlicePoints:
 
 
 def _run_verify(mesh: TetMesh, stack: ContourStack) -> Any:
+    import importlib
+
     try:
-        from slicefem.meshing import verify as vmod
+        vmod = importlib.import_module("slicefem.meshing.verify")
     except ImportError:  # pragma: no cover - the module is part of the package now
         return None
     result = vmod.verify(mesh, stack)
