@@ -62,18 +62,19 @@ def case_ours(element: str, n: int, solver: str) -> dict:
     faces = boundary_faces(mesh.tets)[0]
     z = mesh.points[faces][:, :, 2]
     bottom, top = faces[(z < 1e-9).all(1)], faces[(z > 1 - 1e-9).all(1)]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     space = tet_space(mesh, element)
     lam, mu = _lam_mu(mesh)
     K = assemble_stiffness(space, lam, mu)
     f = load_vector(space, [Load("force", [0, 0, -100.0], faces=top)])
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     fixed, values, _ = dirichlet_arrays(space, [Support(faces=bottom)])
     u, info = solve_system(K, f, fixed, values, space.nodes, method=solver,
                            p2_edges=space.edges if space.order == 2 else None)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     top_nodes = np.unique(top)
     return {"dofs": space.n_dofs, "tets": mesh.n_tets, "assembly": t1 - t0, "solve": t2 - t1,
+            "assembly_cpu": c1 - c0, "solve_cpu": c2 - c1,
             "setup": info.setup_s, "method": info.method, "iterations": info.iterations,
             "residual": info.residual, "rss": _rss_gib(),
             "u_top": float(u.reshape(-1, 3)[top_nodes, 2].mean())}
@@ -98,7 +99,7 @@ def case_skfem(element: str, n: int, do_solve: bool) -> dict:
 
     mesh = block_mesh(n)
     lam, mu = _lam_mu(mesh)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     m = MeshTet(mesh.points.T.copy(), mesh.tets.T.copy())
     e = ElementVector(ElementTetP1() if element == "P1" else ElementTetP2())
     ib = Basis(m, e, intorder=1 if element == "P1" else 2)
@@ -118,8 +119,9 @@ def case_skfem(element: str, n: int, do_solve: bool) -> dict:
         return -100.0 * v[2]
 
     f = asm(load, fb)
-    t1 = time.perf_counter()
-    out = {"dofs": K.shape[0], "assembly": t1 - t0, "solve": float("nan"), "u_top": float("nan")}
+    t1, c1 = time.perf_counter(), time.process_time()
+    out = {"dofs": K.shape[0], "assembly": t1 - t0, "assembly_cpu": c1 - c0,
+           "solve": float("nan"), "u_top": float("nan")}
     if do_solve:
         D = ib.get_dofs(lambda x: x[2] < 1e-9).all()
         u = solve(*condense(K, f, D=D))
@@ -203,14 +205,22 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes only (~1-2 min)")
     ap.add_argument("--no-peer", action="store_true", help="skip scikit-fem")
-    ap.add_argument("--from-log", metavar="FILE",
-                    help="rebuild the report from the stderr log of an interrupted run")
+    ap.add_argument("--from-log", metavar="FILE", nargs="+",
+                    help="rebuild the report from the stderr log(s) of (partial) runs")
+    ap.add_argument("--p1", type=int, nargs="*", help="P1 block sizes n (n³ hexes)")
+    ap.add_argument("--p2", type=int, nargs="*", help="P2 block sizes n")
+    ap.add_argument("--no-cylinder", action="store_true", help="skip table B")
+    ap.add_argument("--peer-max-dofs", type=int, default=2_000_000,
+                    help="run scikit-fem only up to this many DOFs")
     args = ap.parse_args(argv)
     if args.from_log:
-        rows, cyl_rows, wall = parse_log(Path(args.from_log))
+        rows, cyl_rows, wall = [], [], 0.0
+        for log in args.from_log:
+            r, c, w = parse_log(Path(log))
+            rows, cyl_rows, wall = rows + r, cyl_rows + c, wall + w
         md = report(rows, cyl_rows, args.quick, wall, float("nan"))
-        md += ("\n(Rebuilt from the log of a run stopped before its end: the rows above are "
-               "the cases it finished.)\n")
+        md += ("\n(Rebuilt from the logs of partial runs (" + ", ".join(args.from_log) +
+               "): the rows above are the cases they finished.)\n")
         suffix = "_quick" if args.quick else ""
         (RESULTS / f"solver{suffix}.md").write_text(md)
         plot(rows, cyl_rows, RESULTS / f"solver{suffix}.png")
@@ -223,6 +233,10 @@ def main(argv=None) -> int:
     else:
         ladder = {"P1": [14, 32, 46, 68], "P2": [7, 16, 23, 34]}  # 10 k, 107 k, 311 k, ~1 M
         cyl = {"P1": [4, 8, 16, 32], "P2": [2, 4, 8, 16]}
+    if args.p1 is not None or args.p2 is not None:
+        ladder = {"P1": args.p1 or [], "P2": args.p2 or []}
+    if args.no_cylinder:
+        cyl = {}
     rows = []
     t_start = time.time()
     load0 = os.getloadavg()[0]
@@ -233,7 +247,7 @@ def main(argv=None) -> int:
             if not args.quick and el == "P2" and n >= 23:
                 extra["amg"] = run_case(case_ours, el, n, "amg")
             peer = {}
-            if not args.no_peer:
+            if not args.no_peer and 3 * (n * int(el[1]) + 1) ** 3 <= args.peer_max_dofs:
                 need = 14.0 if n >= 34 or (el == "P1" and n >= 68) else 2.0
                 if _mem_available_gib() > need + 4:
                     peer = run_case(case_skfem, el, n, ours.get("dofs", 0) <= SKFEM_SOLVE_MAX)
@@ -243,7 +257,7 @@ def main(argv=None) -> int:
             print(f"[{time.time() - t_start:6.0f} s] {el} n={n}: ours {ours} | skfem {peer} "
                   f"| {extra}", file=sys.stderr)
     cyl_rows = []
-    for nu in (0.31, 0.49):
+    for nu in (0.31, 0.49) if cyl else ():
         for el, ns in cyl.items():
             for n in ns:
                 r = run_case(case_cylinder, el, n, nu)
@@ -295,7 +309,8 @@ def report(rows, cyl_rows, quick, wall, load0) -> str:
            f"Load average (1 min) at start {load0:.1f}, at end {os.getloadavg()[0]:.1f}: the "
            "machine is shared, so absolute times vary; ratios within a row are same-run.", "",
            "## A. Layered block (materials.md §4.1): slicefem vs scikit-fem, same mesh", "",
-           "| element | n | DOFs | ours assembly s | skfem assembly s | assembly ratio skfem/ours "
+           "| element | n | DOFs | ours assembly s (cpu) | skfem assembly s (cpu) "
+           "| assembly ratio skfem/ours wall (cpu) "
            "| ours solve s (method, it) | skfem solve s (spsolve) | ours peak GiB | skfem peak GiB "
            "| u_top ours | rel. diff to skfem |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -304,18 +319,25 @@ def report(rows, cyl_rows, quick, wall, load0) -> str:
             out.append(f"| {el} | {n} | — | {o['error']} | | | | | | | | |")
             continue
         pa = p.get("assembly")
+        oc, pc = o.get("assembly_cpu"), p.get("assembly_cpu")
         ratio = fmt(pa / o["assembly"]) + "×" if pa else "—"
+        if pa and oc and pc:
+            ratio += f" ({pc / oc:.2f}×)"
         diff = (abs(o["u_top"] - p["u_top"]) / abs(p["u_top"])
                 if p.get("u_top") and np.isfinite(p.get("u_top", np.nan)) else None)
-        solve = f"{o['solve']:.2f} ({o['method']}, {o['iterations']})"
+        solve = f"{o['solve']:.2f} ({o['method']}, {o['iterations']} it"
+        solve += f", cpu {o['solve_cpu']:.1f})" if o.get("solve_cpu") else ")"
         for name, x in extra.items():
             if "error" not in x:
                 solve += f"; {name}: {x['solve']:.2f} ({x['iterations']} it)"
-        out.append(f"| {el} | {n} | {o['dofs']:,} | {o['assembly']:.2f} | "
-                   f"{fmt(pa) if pa else p.get('error', '—')} | {ratio} | {solve} | "
+        oa = f"{o['assembly']:.2f}" + (f" ({oc:.2f})" if oc else "")
+        pa_s = (fmt(pa) + (f" ({pc:.2f})" if pc else "")) if pa else p.get("error", "—")
+        out.append(f"| {el} | {n} | {o['dofs']:,} | {oa} | "
+                   f"{pa_s} | {ratio} | {solve} | "
                    f"{fmt(p.get('solve'))} | {o['rss']:.2f} | {fmt(p.get('rss'))} | "
                    f"{o['u_top']:.6e} | {fmt(diff, '.1e')} |")
-    out += ["", "Solve includes factorisation / AMG setup. Targets (issue 4): 300 k-DOF solve "
+    out += ["", "Times are wall seconds, CPU seconds (all threads) in parentheses: under contention "
+            "the CPU time is the steadier measure. Solve includes factorisation / AMG setup. Targets (issue 4): 300 k-DOF solve "
             "< 15 s P1, < 40 s P2; 1 M DOFs P1 within 24 GB; assembly at least as fast as "
             "scikit-fem. scikit-fem's solve uses its default (scipy SuperLU) and is run only "
             f"up to {SKFEM_SOLVE_MAX:,} DOFs.", "",

@@ -19,8 +19,9 @@ from slicefem.simulation.space import TetSpace, p1_gradients, shape_gradients, s
 __all__ = ["assemble_body_force", "assemble_mass_p1", "assemble_stiffness", "element_dofs",
            "quadrature_points"]
 
-# element-matrix entries per chunk (each float64 + 2 int indices ≈ 16-24 bytes)
-_CHUNK_ENTRIES = 6_000_000
+# element-matrix entries per chunk (each float64 + 2 int indices ≈ 16-24 bytes, plus the
+# einsum temporaries: ~100 bytes per entry at the peak, so ~2.4 GB per chunk)
+_CHUNK_ENTRIES = 24_000_000
 
 
 def element_dofs(elements: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -61,25 +62,40 @@ def assemble_stiffness(space: TetSpace, lam: ArrayLike, mu: ArrayLike) -> sp.csr
     nb = space.nodes_per_element
     nd = 3 * nb
     idt = _index_dtype(space.n_dofs)
-    K = None
+    parts = []
     mesh = space.mesh
+    vdiag = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0])
     for s in _chunks(m, nd * nd * 3):
         grads, vol = p1_gradients(mesh.points, mesh.tets[s])
         G = shape_gradients(space.order, grads, bary)  # (q, n, nb, 3)
-        G = G * np.sqrt(w[:, None, None, None] * vol[None, :, None, None])
-        X = np.ascontiguousarray(G.transpose(1, 0, 2, 3)).reshape(len(vol), len(w), nd)
-        M = np.matmul(X.transpose(0, 2, 1), X).reshape(-1, nb, 3, nb, 3)  # Σ_q G_ai G_bj
-        tr = np.einsum("nakbk->nab", M)
-        Ke = lam[s, None, None, None, None] * M
-        Ke += mu[s, None, None, None, None] * M.transpose(0, 1, 4, 3, 2)
-        Ke += (mu[s, None, None] * tr)[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]
+        n, q = len(vol), len(w)
+        # Voigt strain-displacement matrix, engineering shears (yz, xz, xy): (n, q, 6, nb, 3)
+        B = np.zeros((n, q, 6, nb, 3))
+        Gt = G.transpose(1, 0, 2, 3)
+        for i in range(3):
+            B[:, :, i, :, i] = Gt[..., i]
+        B[:, :, 3, :, 1], B[:, :, 3, :, 2] = Gt[..., 2], Gt[..., 1]
+        B[:, :, 4, :, 0], B[:, :, 4, :, 2] = Gt[..., 2], Gt[..., 0]
+        B[:, :, 5, :, 0], B[:, :, 5, :, 1] = Gt[..., 1], Gt[..., 0]
+        B = B.reshape(n, q, 6, nd)
+        div = B[:, :, 0] + B[:, :, 1] + B[:, :, 2]  # (n, q, nd)
+        wv = (vol[:, None] * w[None, :])[:, :, None, None]
+        DB = mu[s, None, None, None] * vdiag[None, None, :, None] * B
+        DB[:, :, :3] += (lam[s, None, None] * div)[:, :, None, :]
+        DB *= wv
+        Ke = np.matmul(B.reshape(n, q * 6, nd).transpose(0, 2, 1), DB.reshape(n, q * 6, nd))
+        del B, DB, div
         dofs = element_dofs(space.elements[s]).astype(idt)
         rows = np.repeat(dofs, nd, axis=1).ravel()
         cols = np.tile(dofs, (1, nd)).ravel()
-        part = sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=(space.n_dofs,) * 2).tocsr()
-        K = part if K is None else K + part
-    if K is None:
-        K = sp.csr_matrix((space.n_dofs, space.n_dofs))
+        parts.append(sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=(space.n_dofs,) * 2).tocsr())
+        del Ke, rows, cols
+    if not parts:
+        return sp.csr_matrix((space.n_dofs, space.n_dofs))
+    while len(parts) > 1:  # pairwise (tree) sum: O(nnz log chunks), not O(nnz chunks)
+        parts = [parts[i] + parts[i + 1] if i + 1 < len(parts) else parts[i]
+                 for i in range(0, len(parts), 2)]
+    K = parts[0]
     K.sum_duplicates()
     return K
 
