@@ -204,3 +204,21 @@ def test_material_conversions_round_trip():
 def test_missing_material_is_named(two_material_mesh):
     with pytest.raises(InputError, match="'pdl'"):
         solve_elasticity(two_material_mesh, {"dentin": "dentin"}, [], [])
+
+
+def test_p2mg_with_semidefinite_coarse_operator():
+    """One element layer with both ends fixed in z: some coarse functions vanish on every
+    free fine DOF (semi-definite Galerkin operator); p2mg must still agree with CHOLMOD."""
+    from slicefem.simulation import annulus_mesh
+
+    mesh = annulus_mesh([1.0, 2.0], 3, 6, 1, 0.3)
+    P = mesh.points
+    sups = [Support(faces=faces_where(mesh, lambda p: p[:, 0] < 1e-9), components="x"),
+            Support(faces=faces_where(mesh, lambda p: p[:, 1] < 1e-9), components="y"),
+            Support(faces=faces_where(mesh, lambda p: (p[:, 2] < 1e-9) | (p[:, 2] > 0.3 - 1e-9)),
+                    components="z")]
+    inner = faces_where(mesh, lambda p: np.abs(np.hypot(p[:, 0], p[:, 1]) - 1) < 1e-9)
+    out = [solve_elasticity(mesh, Material(1.0, 0.3), sups, [Load("pressure", 1e-3, faces=inner)],
+                            solver=m, tol=1e-10).node_displacement for m in ("cholmod", "p2mg")]
+    assert np.abs(P).max() > 0
+    np.testing.assert_allclose(out[1], out[0], atol=1e-8 * np.abs(out[0]).max())

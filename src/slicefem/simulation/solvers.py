@@ -15,8 +15,11 @@ node-interleaved 3x3 block structure for AMG. Methods:
 ``"direct"``
     scipy SuperLU; refused above 50 000 DOFs (it took 325 s and 5.6 GB at 105 k here).
 ``"auto"``
-    CHOLMOD up to 30 000 DOFs (when installed and its fill fits in memory), else p2mg for
-    P2 and AMG for P1; SuperLU only for small systems without CHOLMOD.
+    CHOLMOD up to 100 000 DOFs (when installed and its fill fits in memory), else p2mg for
+    P2 and AMG for P1; SuperLU only for small systems without CHOLMOD. (CG iteration
+    counts grow with element aspect ratio and stiffness contrast — 86 on a one-layer
+    graded cylinder, 147 for P1 on the enamel/dentin/pulp molar — so the robust direct
+    solver is preferred while its fill is cheap.)
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ log = logging.getLogger(__name__)
 
 METHODS = ("auto", "cholmod", "amg", "p2mg", "direct")
 DIRECT_MAX_DOFS = 50_000
-CHOLMOD_AUTO_MAX_DOFS = 30_000
+CHOLMOD_AUTO_MAX_DOFS = 100_000
 
 
 class SolverError(SlicefemError, RuntimeError):
@@ -287,7 +290,11 @@ def _p2mg_preconditioner(A: sp.csr_matrix, fixed: NDArray[np.bool_], nodes: NDAr
     if has_cholmod() and Kc.shape[0] <= 150_000:
         from sksparse.cholmod import cholesky
 
-        coarse = cholesky(Kc.tocsc())
+        # Kc is only semi-definite when some combination of coarse functions vanishes on
+        # every free fine DOF (e.g. one element layer with both ends fixed); its null space
+        # is that of P, so a tiny shift changes nothing that P lets through.
+        beta = 1e-10 * float(np.abs(Kc.diagonal()).max())
+        coarse = cholesky(Kc.tocsc(), beta=beta)
     else:
         B = rigid_modes(nodes[:n_points])
         B[dead] = 0.0
