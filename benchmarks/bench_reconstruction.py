@@ -154,19 +154,32 @@ def worker(spec: dict) -> dict:
     return out
 
 
+#: Address-space cap of a worker (GiB): a size that needs more fails cleanly with
+#: MemoryError instead of pushing a shared machine into swap or the OOM killer.
+MAX_GIB = float(os.environ.get("SLICEFEM_BENCH_MAX_GIB", "12"))
+
+
+def _limit_memory() -> None:
+    cap = int(MAX_GIB * 1024**3)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+
 def run_worker(spec: dict, timeout: float = 900.0) -> dict:
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONWARNINGS="ignore")
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
-                             check=False)
+                             check=False, preexec_fn=_limit_memory)
     except subprocess.TimeoutExpired:
         return {"spec": spec, "error": f"timed out after {timeout:.0f} s"}
     for line in reversed(res.stdout.splitlines()):
         if line.startswith("{"):
             return json.loads(line)
-    return {"spec": spec, "error": f"worker failed (rc {res.returncode}): "
-                                   f"{res.stderr.strip().splitlines()[-1:]}"}
+    last = res.stderr.strip().splitlines()[-1:]
+    if res.returncode < 0 or any("MemoryError" in x or "emory alloc" in x for x in last):
+        return {"spec": spec, "error": f"worker stopped (rc {res.returncode}; memory cap "
+                                       f"{MAX_GIB:g} GiB): {last}"}
+    return {"spec": spec, "error": f"worker failed (rc {res.returncode}): {last}"}
 
 
 # ----------------------------------------------------------------------------- suites
