@@ -261,8 +261,9 @@ def solve_elasticity(mesh: TetMesh, materials: Any, supports: Sequence[Support],
     f = load_vector(space, list(loads))
     t2 = time.perf_counter()
     edges = space.edges if space.order == 2 else None
+    contrast = float(np.max(mu) / np.min(mu))
     u, info = solve_system(K, f, fixed, values, space.nodes, method=solver, tol=tol,
-                           p2_edges=edges)
+                           p2_edges=edges, contrast=contrast)
     t3 = time.perf_counter()
     U = u.reshape(-1, 3)
     R = (K @ u - f)

@@ -15,8 +15,8 @@ node-interleaved 3x3 block structure for AMG. Methods:
 ``"direct"``
     scipy SuperLU; refused above 50 000 DOFs (it took 325 s and 5.6 GB at 105 k here).
 ``"auto"``
-    CHOLMOD up to 100 000 DOFs (when installed and its fill fits in memory), else p2mg for
-    P2 and AMG for P1; SuperLU only for small systems without CHOLMOD. (CG iteration
+    CHOLMOD (when installed and its fill fits in memory) up to 100 000 DOFs, or at any
+    size for stiffness contrasts ≥ 1e3; else p2mg for P2 and AMG for P1; SuperLU only for small systems without CHOLMOD. (CG iteration
     counts grow with element aspect ratio and stiffness contrast — 86 on a one-layer
     graded cylinder, 147 for P1 on the enamel/dentin/pulp molar — so the robust direct
     solver is preferred while its fill is cheap.)
@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 METHODS = ("auto", "cholmod", "amg", "p2mg", "direct")
 DIRECT_MAX_DOFS = 50_000
 CHOLMOD_AUTO_MAX_DOFS = 100_000
+CONTRAST_DIRECT = 1e3
 
 
 class SolverError(SlicefemError, RuntimeError):
@@ -96,12 +97,17 @@ def _available_memory() -> float:
     return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
 
 
-def choose_method(n_dofs: int, order: int) -> str:
-    """The automatic choice (see the module docstring)."""
+def choose_method(n_dofs: int, order: int, contrast: float = 1.0) -> str:
+    """The automatic choice (see the module docstring).
+
+    ``contrast`` is the ratio of the largest to the smallest shear modulus: above
+    :data:`CONTRAST_DIRECT` CHOLMOD is used at any size whose fill fits in memory (CG
+    took 513 iterations with p2mg on the enamel/dentin/pulp molar, contrast 4e4).
+    """
     # measured fill: nnz(L) ≈ 9e7 * (n / 1.05e5)^1.4 (materials.md §4.1); ~3x that in bytes
     fill_bytes = 8 * 9e7 * (n_dofs / 1.05e5) ** 1.4 * 3.0
-    if (has_cholmod() and n_dofs <= CHOLMOD_AUTO_MAX_DOFS
-            and fill_bytes < 0.5 * _available_memory()):
+    if (has_cholmod() and (n_dofs <= CHOLMOD_AUTO_MAX_DOFS or contrast >= CONTRAST_DIRECT)
+            and fill_bytes < 0.6 * _available_memory()):
         return "cholmod"
     if n_dofs <= 3000 and not has_cholmod():
         return "direct"
@@ -185,7 +191,7 @@ def _p2_prolongation(edges: NDArray[np.int64], n_points: int) -> sp.csr_matrix:
 def solve_system(K: sp.csr_matrix, f: NDArray[np.float64], fixed: NDArray[np.bool_],
                  values: NDArray[np.float64], nodes: NDArray[np.float64], *,
                  method: str = "auto", tol: float = 1e-8, maxiter: int = 2000,
-                 p2_edges: NDArray[np.int64] | None = None,
+                 p2_edges: NDArray[np.int64] | None = None, contrast: float = 1.0,
                  ) -> tuple[NDArray[np.float64], SolveInfo]:
     """Solve ``K u = f`` with ``u[fixed] = values[fixed]``.
 
@@ -203,6 +209,8 @@ def solve_system(K: sp.csr_matrix, f: NDArray[np.float64], fixed: NDArray[np.boo
     p2_edges : (n_edges, 2) int, optional
         For P2 spaces: the vertex pairs of the edge nodes (enables ``"p2mg"``); the
         vertices must be the first ``n_nodes - n_edges`` nodes.
+    contrast : float, default: 1.0
+        Largest / smallest shear modulus, for the automatic choice.
 
     Returns
     -------
@@ -222,7 +230,7 @@ def solve_system(K: sp.csr_matrix, f: NDArray[np.float64], fixed: NDArray[np.boo
     fixed = np.asarray(fixed, bool)
     order = 2 if p2_edges is not None else 1
     if method == "auto":
-        method = choose_method(n, order)
+        method = choose_method(n, order, contrast)
     if method == "p2mg" and p2_edges is None:
         method = "amg"
     t0 = time.perf_counter()
