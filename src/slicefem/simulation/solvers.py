@@ -16,8 +16,8 @@ node-interleaved 3x3 block structure for AMG. Methods:
     scipy SuperLU; refused above 50 000 DOFs (it took 325 s and 5.6 GB at 105 k here).
 ``"auto"``
     CHOLMOD (when installed and its fill fits in memory) up to 100 000 DOFs, or at any
-    size for stiffness contrasts ≥ 1e3; else p2mg for P2 and AMG for P1; SuperLU only for small systems without CHOLMOD. (CG iteration
-    counts grow with element aspect ratio and stiffness contrast — 86 on a one-layer
+    size for stiffness contrasts ≥ 1e3; else p2mg for P2 and AMG for P1; SuperLU only
+    for small systems without CHOLMOD. (CG iteration counts grow with element aspect ratio and stiffness contrast — 86 on a one-layer
     graded cylinder, 147 for P1 on the enamel/dentin/pulp molar — so the robust direct
     solver is preferred while its fill is cheap.)
 """
