@@ -18,13 +18,9 @@ reconstruct = reconstruct_mod.reconstruct
 
 # Cases the reconstruction does not handle yet, with what verify() reported on them
 # (observed on the tree of the commit that last touched this dict).
-KNOWN_FAILURES: dict[str, str] = {
-    "tooth_coarse": "observed: P5/P6 the enamel region surface has 2 non-manifold edges "
-                    "(4 faces each) at z=12.5, (3.82, ±2.21); the union is manifold",
-}
+KNOWN_FAILURES: dict[str, str] = {}
 # With @seed(20261212) the property test draws the same examples every run.
-RANDOM_FAILS: str | None = ("observed: P6 a mid-slab vertex with two umbrellas (pinch) on a "
-                            "nested star example; P8 fails on the odd Euler characteristic")
+RANDOM_FAILS: str | None = None
 
 
 def _params():
