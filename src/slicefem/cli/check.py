@@ -35,7 +35,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--expect-genus", type=int, metavar="G", help="expected total genus")
     p.add_argument("--expect-components", type=int, metavar="C",
                    help="expected number of solid components")
-    p.add_argument("--atol", type=float, help="distance tolerance (default 1e-9 x size)")
+    p.add_argument("--atol", type=float,
+                   help="distance of a section boundary to the contours (default 1e-9 x size)")
+    p.add_argument("--plane-atol", type=float,
+                   help="distance of a point to a slice plane (default 1e-9 x size; raise it "
+                        "for files with rounded coordinates)")
     p.add_argument("--rtol", type=float, default=1e-9,
                    help="relative tolerance of section areas (default 1e-9)")
     p.add_argument("--allow-terraces", action="store_true",
@@ -84,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
 
         stack = read_contours(args.contours, labels=args.labels)
     rep = verify(mesh, stack, expected_components=args.expect_components,
-                 expected_genus=args.expect_genus, atol=args.atol, rtol=args.rtol,
+                 expected_genus=args.expect_genus, atol=args.atol,
+                 plane_atol=args.plane_atol, rtol=args.rtol,
                  allow_terraces=args.allow_terraces)
     quality = None
     try:
