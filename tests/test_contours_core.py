@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import circle
 
 from slicefem import ContourError, ContourStack
 from slicefem.contours import signed_area
+
+
+def circle(r: float = 1.0, n: int = 32, cx: float = 0.0, cy: float = 0.0, phase: float = 0.0):
+    """A CCW circle polyline, (n, 2)."""
+    t = phase + np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return np.c_[cx + r * np.cos(t), cy + r * np.sin(t)]
 
 
 def test_orientation_and_fill_of_a_hollow_tube():
