@@ -493,3 +493,165 @@ def _fix_mid(cyc, lo, up, own_lo, own_up, blocked, j, want, anchor_cls):  # noqa
         for x in path:
             setnode(x, want)
     return comps(state())[1] <= 1
+
+
+# ------------------------------------------------------------------ region rings (materials)
+def _ring_excess(L: NDArray[np.int64], closed: bool, R: int) -> int:
+    """Excess runs around one ring with piece levels ``L`` (in ring order): of every
+    nested solid ``{L > t}`` and of every region ``{L == r}``; 0 when the edge is
+    manifold on the union and on every region surface."""
+    out = 0
+    for sets in ((L > t for t in range(R)), (L == r for r in range(1, R + 1))):
+        for k in sets:
+            if closed:
+                runs = int((k & ~np.roll(k, -1)).sum())
+            else:
+                runs = int((k[:-1] & ~k[1:]).sum()) + int(k[-1])
+            out += max(runs - 1, 0)
+    return out
+
+
+def _can_set(p: int, old: int, new: int, own: NDArray[np.int8],
+             blocked: NDArray[np.bool_]) -> bool:
+    """Whether a piece may move from ``old`` to ``new`` nested solids: every level it
+    enters or leaves must have a contour carrier (free), and none it enters be blocked."""
+    lo_, hi_ = min(old, new), max(old, new)
+    if (own[lo_:hi_, p] != CONTOUR).any():
+        return False
+    return not (new > old and blocked[old:new, p].any())
+
+
+def _fix_region_ring(cyc: list[int], closed: bool, level: NDArray[np.int64],
+                     own: NDArray[np.int8], blocked: NDArray[np.bool_]) -> bool:
+    """Greedy repair of one ring: merge a block of equal-level pieces into the level of
+    a ring neighbour (free pieces only) while it lowers the excess. Returns success."""
+    R = own.shape[0]
+    c = np.asarray(cyc)
+    L = level[c].copy()
+    n = len(c)
+    for _ in range(2 * n):
+        bad = _ring_excess(L, closed, R)
+        if bad == 0:
+            level[c] = L
+            return True
+        # blocks of constant level
+        change = np.flatnonzero(L != np.roll(L, 1)) if closed else np.r_[0, np.flatnonzero(
+            L[1:] != L[:-1]) + 1]
+        if len(change) == 0:
+            break
+        best = None
+        for bi, s in enumerate(change):
+            e = change[(bi + 1) % len(change)] if (closed or bi + 1 < len(change)) else n
+            idx = (np.arange(s, e if e > s else e + n) % n)
+            nbrs = set()
+            if closed or s > 0:
+                nbrs.add(int(L[(s - 1) % n]))
+            if closed or e < n:
+                nbrs.add(int(L[e % n]))
+            old = int(L[idx[0]])
+            for new in sorted(nbrs):
+                if new == old or not all(_can_set(int(c[i]), old, new, own, blocked) for i in idx):
+                    continue
+                trial = L.copy()
+                trial[idx] = new
+                score = (_ring_excess(trial, closed, R), len(idx), abs(new - old))
+                if score[0] < bad and (best is None or score < best[0]):
+                    best = (score, idx, new)
+        if best is None:
+            break
+        L[best[1]] = best[2]
+    return False
+
+
+def repair_region_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
+                        blocked: NDArray[np.bool_],
+                        anchor: NDArray[np.bool_] | None = None) -> dict[str, int]:
+    """Make every region's pieces ``{level == r}`` one run around each closed ring (the
+    region surfaces are then edge-manifold there, not only the union): where ``∂U_j``
+    and ``∂U_{j+1}`` touch between slices, a block of free pieces is moved into the
+    level of its ring neighbour. In place on ``level``.
+
+    Parameters
+    ----------
+    rings : Rings
+    level : (m,) int
+        Nested solids keeping each piece of this layer (modified).
+    own : (R, m) int8
+        Carrier classes per level.
+    blocked : (R, m) bool
+        Pieces that must never enter a level.
+    anchor : (e,) bool, optional
+        Rings to examine; default all.
+
+    Returns
+    -------
+    dict
+        ``{"broken": rings found, "fixed": repaired, "left": still broken}``
+    """
+    R = own.shape[0]
+    stats = {"broken": 0, "fixed": 0, "left": 0}
+    if R < 2:
+        return stats
+    bad = np.zeros(len(rings.edge_keys), bool)
+    for r in range(1, R + 1):
+        bad |= rings.runs(level == r) > 1
+    bad &= rings.closed
+    if anchor is not None:
+        bad &= anchor
+    for e in np.flatnonzero(bad):
+        stats["broken"] += 1
+        cyc, closed = rings.cycle(int(e))
+        if _fix_region_ring(cyc, closed, level, own, blocked):
+            stats["fixed"] += 1
+        else:
+            stats["left"] += 1
+    return stats
+
+
+class MidFaces:
+    """Pairs of parents ``(t, u)`` sharing a mixed face (vertices on both slices).
+
+    The mid-plane edge inside such a face is surrounded by four pieces in this cyclic
+    order: lower of ``t``, upper of ``t``, upper of ``u``, lower of ``u``. As indices
+    into the stacked piece arrays ``[lower (m); upper (m)]`` that is ``quad`` below.
+    """
+
+    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64]):
+        m = len(v)
+        n = int(v.max()) + 1 if v.size else 1
+        fk = _face_keys(v, n)
+        slots = np.arange(4)
+        # face f omits slot f; it is mixed unless it omits the only vertex of a side
+        mixed = ~(((kind == 3)[:, None] & (slots == 3)) | ((kind == 1)[:, None] & (slots == 0)))
+        p, f = np.nonzero(mixed)
+        key = fk[p, f]
+        o = np.argsort(key, kind="stable")
+        ks, ps = key[o], p[o]
+        same = ks[1:] == ks[:-1]
+        t, u = ps[:-1][same], ps[1:][same]
+        self.quad = np.c_[t, m + t, m + u, u]
+
+
+def repair_mid_faces(faces: MidFaces, level: NDArray[np.int64], own: NDArray[np.int8],
+                     blocked: NDArray[np.bool_]) -> dict[str, int]:
+    """Region manifoldness at mid-plane edges: around each (4-piece cycle of
+    :class:`MidFaces`) every region and every nested solid must form one run (no
+    diagonal contact across the mid-plane). In place on the stacked ``level`` (2m,)
+    with stacked ``own``/``blocked`` (R, 2m)."""
+    R = own.shape[0]
+    stats = {"broken": 0, "fixed": 0, "left": 0}
+    q = faces.quad
+    if len(q) == 0:
+        return stats
+    L = level[q]
+    bad = np.zeros(len(q), bool)
+    for r in range(R + 1):
+        k = L == r
+        bad |= (k & ~np.roll(k, -1, axis=1)).sum(1) > 1
+    for i in np.flatnonzero(bad):
+        stats["broken"] += 1
+        if _fix_region_ring(list(q[i]), True, level, own, blocked):
+            stats["fixed"] += 1
+        else:
+            stats["left"] += 1
+    return stats

@@ -48,7 +48,10 @@ from slicefem.meshing._repair import (
     UPPER_EDGES,
     Rings,
     VertexStars,
+    MidFaces,
+    repair_mid_faces,
     repair_midpoints,
+    repair_region_rings,
     repair_rings,
     repair_vertices,
 )
@@ -508,6 +511,9 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
         return contour[:, a] & contour[:, b]
 
     an_rl, an_ru = anchors(rings, "a"), anchors(rings, "b")
+    mids = MidFaces(kb, vb)
+    own2 = np.concatenate([c1b, c2b], axis=1)
+    blk2 = np.concatenate([bb, bb], axis=1)
     an_fl, an_fu = anchors(fans_l, "ab"), anchors(fans_u, "ab")
     for rnd in range(rounds):
         before = (lo.copy(), up.copy())
@@ -518,6 +524,15 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
         vstats = [repair_vertices(stars_l, lo, c1b, bb, contour),
                   repair_vertices(stars_u, up, c2b, bb, contour),
                   repair_midpoints(rings, lo, up, c1b, c2b, bb, an_rl | an_ru)]
+        rstats = [repair_region_rings(rings, lo, c1b, bb, an_rl.any(0)),
+                  repair_region_rings(rings, up, c2b, bb, an_ru.any(0))]
+        out["region_rings_fixed"] = out.get("region_rings_fixed", 0) + sum(
+            s_["fixed"] for s_ in rstats)
+        both = np.r_[lo, up]
+        mstats = repair_mid_faces(mids, both, own2, blk2)
+        lo[:], up[:] = both[:len(lo)], both[len(lo):]
+        out["region_rings_left"] = sum(s_["left"] for s_ in rstats) + mstats["left"]
+        out["region_rings_fixed"] += mstats["fixed"]
         if rnd == 0:
             out["rings_broken"] = sum(s_["broken"] for s_ in stats)
             out["pinched_vertices"] = sum(s_["pinched"] for s_ in vstats)
