@@ -359,6 +359,7 @@ def reconstruct(
     per_slab = []
     t_sub = 0.0
     t_repair = 0.0
+    touch = np.zeros(len(S[0].xy), bool)
     for k in range(n_slabs):
         tc = time.perf_counter()
         nA = len(S[k].xy)
@@ -391,9 +392,12 @@ def reconstruct(
         level_lower = lower.sum(0)
         level_upper = upper.sum(0)
         tr = time.perf_counter()
+        n_touch = _separate_touching(kind, v, nA, level_lower, c1, blocked, touch)
         rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
                       np.concatenate([CA.vert_cls, CB.vert_cls], axis=1))
         t_repair += time.perf_counter() - tr
+        touch = _touching_vertices(kind, v, nA, level_upper, c2, len(S[k + 1].xy))
+        rep["touching_pieces_moved"] = n_touch
         lower, upper = level_lower > 0, level_upper > 0
         n_flat_kept = int((flat & (lower | upper)).sum())
         t_classify += time.perf_counter() - tc
@@ -545,6 +549,47 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
     level_lower[band] = lo
     level_upper[band] = up
     return out
+
+
+def _intermediate(level, cls):  # noqa: ANN001, ANN202
+    """Pieces whose level lies strictly between the levels their carrier is internal to
+    and the levels it bounds: such a piece belongs to a region that is absent at its
+    (contour) carrier, i.e. it touches the slice only along another region's contour."""
+    lo_f = (cls == INTERNAL).sum(0)
+    hi_f = lo_f + (cls == CONTOUR).sum(0)
+    return (level > lo_f) & (level < hi_f), lo_f, hi_f
+
+
+def _touching_vertices(kind, v, nA, level_upper, c2, n_b):  # noqa: ANN001, ANN202
+    """Slice-(k+1) vertices touched by an intermediate-region upper piece of slab k."""
+    mid, _, _ = _intermediate(level_upper, c2)
+    out = np.zeros(n_b, bool)
+    i2 = mid & (kind == 2)
+    out[v[i2, 2:].ravel() - nA] = True
+    i3 = mid & (kind == 3)
+    out[v[i3, 3] - nA] = True
+    return out
+
+
+def _separate_touching(kind, v, nA, level_lower, c1, blocked, touch):  # noqa: ANN001, ANN202
+    """A region absent from slice k may reach a contour vertex of slice k from the slab
+    below and from the slab above: its region surface is then pinched there. The lower
+    pieces of slab k doing so (free: contour carriers) move to the inner neighbour
+    level (the union is unchanged), or the outer one when that is blocked. In place;
+    returns the number of pieces moved."""
+    if not touch.any():
+        return 0
+    mid, lo_f, hi_f = _intermediate(level_lower, c1)
+    at = np.zeros(len(kind), bool)
+    i2 = np.flatnonzero(mid & (kind == 2))
+    at[i2] = touch[v[i2, 0]] | touch[v[i2, 1]]
+    i1 = np.flatnonzero(mid & (kind == 1))
+    at[i1] = touch[v[i1, 0]]
+    idx = np.flatnonzero(at)
+    for p in idx:  # few
+        L, H = int(level_lower[p]), int(hi_f[p])
+        level_lower[p] = H if not blocked[L:H, p].any() else int(lo_f[p])
+    return len(idx)
 
 
 #: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3.
