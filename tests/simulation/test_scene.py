@@ -155,14 +155,17 @@ def test_bad_scene_inputs(tmp_path):
 
 def _tooth_mesh_or_skip():
     try:
-        from slicefem import phantoms
-        from slicefem.meshing.reconstruct import reconstruct
+        from slicefem import phantoms  # noqa: F401
+        from slicefem.meshing.reconstruct import reconstruct  # noqa: F401
     except ImportError as err:
         pytest.skip(f"tooth phantom / reconstruction not available yet: {err}")
+    from slicefem._errors import MeshingError
+    from slicefem.simulation.scene import load_scene, scene_mesh
+
     try:
-        return reconstruct(phantoms.get("tooth").stack()).mesh
-    except Exception as err:  # noqa: BLE001 - owned by the reconstruction
-        pytest.skip(f"reconstruction of the tooth phantom fails for now: {err}")
+        return scene_mesh(*load_scene(SCENES / "molar_bite.toml"))
+    except MeshingError as err:  # owned by the reconstruction
+        pytest.skip(f"reconstruction of the molar scene's tooth fails for now: {err}")
 
 
 @pytest.mark.slow
