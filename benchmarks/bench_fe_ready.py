@@ -51,8 +51,7 @@ def build_stacks(quick: bool, names: list[str] | None):
     tooth = phantoms.get("tooth")
     st = tooth.stack() if quick else tooth.stack(points_per_contour=192)
     pulp = tooth.labels.index("pulp") + 1
-    out.append(("tooth (enamel+dentin, pulp void)", select(st, labels=["enamel", "dentin"]),
-                tooth, pulp, 0.1))
+    out.append(("tooth (enamel+dentin, pulp void)", select(st, voids=["pulp"]), tooth, pulp, 0.1))
     cyl = phantoms.get("cylinder")
     out.append(("cylinder phantom", cyl.stack(), cyl, None, 0.2))
     for case in (["annulus", "y_split"] if quick else ["annulus", "y_split", "cone", "cavity",

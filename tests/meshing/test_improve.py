@@ -317,3 +317,17 @@ def test_selected_box_reconstructs_closed_with_caps():
     except Exception as err:  # the reconstruction is another part; report, do not hide
         pytest.xfail(f"reconstruct failed on a boxed stack: {err}")
     assert verify(res.mesh, boxed).passed
+
+
+def test_select_voids_make_a_hollow_cavity():
+    from slicefem.meshing.select import select
+
+    _, stack = extruded(z=(0.0, 0.1, 0.2), scale=(1, 1, 1))
+    hollow = select(stack, voids=["pulp"])
+    assert hollow.labels == ("dentin",)
+    np.testing.assert_allclose(hollow.areas()[:, 0], stack.areas()[:, 0], rtol=1e-12)
+    s = hollow.slices[0]
+    assert (s.region_at(np.array([0.0]), np.array([0.0])) == 0).all()  # the pulp is empty
+    # Dropping the label instead fills it with dentin.
+    filled = select(stack, labels=["dentin"])
+    assert filled.areas()[0, 0] == pytest.approx(stack.areas()[0].sum(), rel=1e-12)

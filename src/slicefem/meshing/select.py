@@ -13,11 +13,11 @@ import shapely
 
 from slicefem._errors import InputError
 
-__all__ = ["clip_to_box", "merge_labels", "parse_box", "select"]
+__all__ = ["clip_to_box", "make_voids", "merge_labels", "parse_box", "select"]
 
 
 def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, str] | None = None,
-           z_range: tuple[float, float] | None = None,
+           voids: Iterable[str] | None = None, z_range: tuple[float, float] | None = None,
            box: Sequence[float] | None = None, gap: float | None = None):
     """The part of a contour stack a scene needs.
 
@@ -25,7 +25,11 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
     ----------
     stack : ContourStack
     labels : iterable of str, optional
-        Keep only these labels (after ``merge``).
+        Keep only these labels (after ``merge``). Dropping a nested label fills its place
+        with the label around it (its contours are gone); to keep it empty use ``voids``.
+    voids : iterable of str, optional
+        Labels whose regions become empty cavities (e.g. ``["pulp"]``: a hollow pulp
+        chamber): each of their contours becomes a hole of the material around it.
     merge : dict of str to str, optional
         Rename labels; several labels renamed to one are merged (e.g.
         ``{"enamel": "crown", "dentin": "crown"}``).
@@ -58,6 +62,8 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
     try:
         if merge:
             stack = merge_labels(stack, merge)
+        if voids:
+            stack = make_voids(stack, voids)
         if labels is not None:
             stack = stack.with_labels(list(labels))
         if z_range is not None:
@@ -186,3 +192,35 @@ def merge_labels(stack, mapping: Mapping[str, str]):
             raise InputError(f"merge: label {lab!r} at z={stack.z[k]:g} has area {a_new[k, j]:.6g}, "
                              f"expected {want[k]:.6g}; these labels cannot be merged in this model")
     return out
+
+
+def make_voids(stack, voids: Iterable[str]):
+    """Turn the regions of ``voids`` into cavities: each of their contours is relabelled
+    to the material just outside it (so it bounds a hole of that material), or dropped
+    where it lies in the void already."""
+    from slicefem.contours import ContourStack
+
+    voids = {str(v) for v in voids}
+    unknown = sorted(voids - set(stack.labels))
+    if unknown:
+        raise InputError(f"voids: unknown labels {unknown}; the stack has {list(stack.labels)}")
+    z, loops, labels = [], [], []
+    for s in stack.slices:
+        lp, lab = [], []
+        for c in range(s.n_loops):
+            if s.labels[c] in voids:
+                outer = s.outer_fill(c)
+                if outer == 0 or stack.labels[outer - 1] in voids:
+                    continue
+                lp.append(s.loops[c])
+                lab.append(stack.labels[outer - 1])
+            else:
+                lp.append(s.loops[c])
+                lab.append(s.labels[c])
+        if lp:
+            z.append(s.z)
+            loops.append(lp)
+            labels.append(lab)
+    keep = [lab for lab in stack.labels if lab not in voids]
+    return ContourStack.from_arrays(z, loops, labels, units=stack.units, label_order=keep,
+                                    source=stack.source)
