@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, seed, settings
-from hypothesis import strategies as st
 
 from slicefem.cases import CASES, star_polygon
 from slicefem.contours import ContourStack
@@ -67,7 +65,8 @@ def _check(stack, **expect):
     assert _region_defects(mesh) == []
     rep = verify(mesh, stack, **expect)
     assert rep.passed, rep.summary()
-    assert set(np.unique(mesh.region)) == set(range(1, stack.n_regions + 1))
+    present = np.flatnonzero(stack.areas().sum(0) > 0) + 1
+    assert set(np.unique(mesh.region)) == set(present.tolist())
     return mesh
 
 
@@ -96,32 +95,50 @@ def test_tooth_24_points_regions_are_manifold():
     _check(st_, expected_components=1)
 
 
-@st.composite
-def two_label_stacks(draw):
-    """An outer star with an inner star of a second label in most slices; in some
-    slices the inner label alone fills the contour (it reaches the outside there)."""
-    n_slices = draw(st.integers(3, 5))
-    n = draw(st.integers(8, 13))
-    m = draw(st.integers(5, 10))
-    loops, labels = [], []
-    for _ in range(n_slices):
-        r = np.array(draw(st.lists(st.floats(0.6, 1.0), min_size=n, max_size=n)))
-        jit = np.array(draw(st.lists(st.floats(-0.3, 0.3), min_size=n, max_size=n)))
-        outer = star_polygon(r, (np.arange(n) + jit) * 2 * np.pi / n)
-        ri = np.array(draw(st.lists(st.floats(0.15, 0.45), min_size=m, max_size=m)))
-        phase = draw(st.floats(0, 1))
-        inner = star_polygon(ri, (np.arange(m) + phase) * 2 * np.pi / m)
-        which = draw(st.sampled_from(["both", "both", "outer"]))
-        loops.append([outer, inner] if which == "both" else [outer])
-        labels.append(["outer", "inner"] if which == "both" else ["outer"])
-    h = draw(st.floats(0.1, 0.6))
-    return ContourStack.from_arrays(h * np.arange(n_slices), loops, labels,
-                                    label_order=("outer", "inner"))
+def two_label_stack(seed_):
+    """An outer star (8-13 points) with an inner star of a second label, or the inner
+    label alone filling the outer star (it reaches the outside there: the outer label's
+    surfaces touch between slices, as at a tooth's enamel margin), or the outer star
+    alone. Random radii, angles, spacing; redrawn until the contours are valid."""
+    rng = np.random.default_rng(seed_)
+    while True:
+        ns, n, m = rng.integers(3, 6), rng.integers(8, 14), rng.integers(5, 12)
+        loops, labels = [], []
+        for _ in range(ns):
+            t = (np.arange(n) + rng.uniform(-0.3, 0.3, n)) * 2 * np.pi / n
+            ring, lab = [star_polygon(rng.uniform(0.6, 1.0, n), t)], ["outer"]
+            u = rng.random()
+            if u < 0.3:
+                lab = ["inner"]
+            elif u < 0.9:
+                ti = (np.arange(m) + rng.uniform(-0.3, 0.3, m) + rng.random()) * 2 * np.pi / m
+                ring.append(star_polygon(rng.uniform(0.2, 0.5, m), ti))
+                lab.append("inner")
+            loops.append(ring)
+            labels.append(lab)
+        try:
+            return ContourStack.from_arrays(rng.uniform(0.1, 0.6) * np.arange(ns), loops,
+                                            labels, label_order=("outer", "inner"))
+        except ValueError:
+            continue
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow],
-          database=None, phases=(Phase.explicit, Phase.generate))
-@seed(20261212)
-@given(two_label_stacks())
-def test_random_two_label_stacks_have_manifold_regions(stack):
-    _check(stack, expected_components=1, expected_genus=0)
+@pytest.mark.parametrize("seed_", range(16))
+def test_random_two_label_stacks_have_manifold_regions(seed_):
+    _check(two_label_stack(seed_), expected_components=1, expected_genus=0)
+
+
+def test_nested_star_example_has_genus_one():
+    # the hard-case suite's nested star stack (a star-shaped hole through three slices):
+    # a fan repair that filled a gap instead of dropping a dangling free piece opened a
+    # second tunnel (genus 2)
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "_hard_cases", Path(__file__).with_name("test_hard_cases.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    stack = ContourStack.from_arrays(mod.PINCH_Z,
+                                     [[np.array(lp) for lp in sl] for sl in mod.PINCH_LOOPS])
+    _check(stack, expected_components=1, expected_genus=1)

@@ -146,7 +146,7 @@ def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[
     drop: list[int] = []
     # cheapest: fill the smallest fillable gaps, or drop the smallest droppable runs
     cand = sorted([(len(g), 0, g) for g in fillable] + [(len(r), 1, r) for r in droppable],
-                  key=lambda t: (t[0], t[1], t[2][0]))
+                  key=lambda t: (t[0], -t[1], t[2][0]))
     for size, what, g in cand[:need]:
         (add if what == 0 else drop).extend(g)
     return add, drop
@@ -522,9 +522,11 @@ def _can_set(p: int, old: int, new: int, own: NDArray[np.int8],
 
 
 def _fix_region_ring(cyc: list[int], closed: bool, level: NDArray[np.int64],
-                     own: NDArray[np.int8], blocked: NDArray[np.bool_]) -> bool:
+                     own: NDArray[np.int8], blocked: NDArray[np.bool_],
+                     keep_union: bool = False) -> bool:
     """Greedy repair of one ring: merge a block of equal-level pieces into the level of
-    a ring neighbour (free pieces only) while it lowers the excess. Returns success."""
+    a ring neighbour (free pieces only) while it lowers the excess; with ``keep_union``
+    no piece enters or leaves the union. Returns success."""
     R = own.shape[0]
     c = np.asarray(cyc)
     L = level[c].copy()
@@ -550,7 +552,8 @@ def _fix_region_ring(cyc: list[int], closed: bool, level: NDArray[np.int64],
                 nbrs.add(int(L[e % n]))
             old = int(L[idx[0]])
             for new in sorted(nbrs):
-                if new == old or not all(_can_set(int(c[i]), old, new, own, blocked) for i in idx):
+                if new == old or (keep_union and 0 in (old, new)) or not all(
+                        _can_set(int(c[i]), old, new, own, blocked) for i in idx):
                     continue
                 trial = L.copy()
                 trial[idx] = new
@@ -601,7 +604,8 @@ def repair_region_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.
     for e in np.flatnonzero(bad):
         stats["broken"] += 1
         cyc, closed = rings.cycle(int(e))
-        if _fix_region_ring(cyc, closed, level, own, blocked):
+        if _fix_region_ring(cyc, closed, level, own, blocked, keep_union=True) or \
+                _fix_region_ring(cyc, closed, level, own, blocked):
             stats["fixed"] += 1
         else:
             stats["left"] += 1
@@ -636,8 +640,10 @@ def repair_mid_faces(faces: MidFaces, level: NDArray[np.int64], own: NDArray[np.
                      blocked: NDArray[np.bool_]) -> dict[str, int]:
     """Region manifoldness at mid-plane edges: around each (4-piece cycle of
     :class:`MidFaces`) every region and every nested solid must form one run (no
-    diagonal contact across the mid-plane). In place on the stacked ``level`` (2m,)
-    with stacked ``own``/``blocked`` (R, 2m)."""
+    diagonal contact across the mid-plane). Only moves between materials are made (the
+    union, repaired before, is left as it is: a piece moved out of it here would open
+    other rings). In place on the stacked ``level`` (2m,) with stacked
+    ``own``/``blocked`` (R, 2m)."""
     R = own.shape[0]
     stats = {"broken": 0, "fixed": 0, "left": 0}
     q = faces.quad
@@ -650,8 +656,50 @@ def repair_mid_faces(faces: MidFaces, level: NDArray[np.int64], own: NDArray[np.
         bad |= (k & ~np.roll(k, -1, axis=1)).sum(1) > 1
     for i in np.flatnonzero(bad):
         stats["broken"] += 1
-        if _fix_region_ring(list(q[i]), True, level, own, blocked):
+        if _fix_region_ring(list(q[i]), True, level, own, blocked, keep_union=True):
             stats["fixed"] += 1
         else:
             stats["left"] += 1
+    return stats
+
+
+def repair_region_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
+                           blocked: NDArray[np.bool_]) -> dict[str, int]:
+    """Per side of a slice, the pieces of every region at a contour vertex must be
+    face-connected (one umbrella of that region's surface there). Pieces of the smaller
+    components whose region is absent at their carrier (level strictly between the
+    levels the carrier is internal to and those it bounds) move to the inner level (the
+    union is unchanged); where one of them may not, the vertex is left. In place on
+    ``level``."""
+    from slicefem.meshing._classify import INTERNAL
+
+    stats = {"pinched": 0, "fixed": 0, "left": 0}
+    R = own.shape[0]
+    if R < 2 or len(stars.p) == 0:
+        return stats
+    p_all, vert_all, n = stars.p, stars.vert, stars.n
+    lo_f = (own == INTERNAL).sum(0)
+    hi_f = lo_f + (own == CONTOUR).sum(0)
+    for r in range(1, R + 1):
+        sel = level[p_all] == r
+        if not sel.any():
+            continue
+        comp = stars.components(sel)
+        idx = np.flatnonzero(sel)
+        cmax = int(comp.max()) + 1
+        pair = np.unique(vert_all[idx] * cmax + comp[idx]) // cmax
+        bad = np.flatnonzero(np.bincount(pair, minlength=n) > 1)
+        stats["pinched"] += len(bad)
+        for x in bad:
+            sx = idx[vert_all[idx] == x]
+            comps, sizes = np.unique(comp[sx], return_counts=True)
+            keep_c = comps[int(np.argmax(sizes))]
+            other = np.unique(p_all[sx[comp[sx] != keep_c]])
+            ok = (lo_f[other] < r) & (r < hi_f[other])
+            if not ok.all() or not all(_can_set(int(p), r, int(hi_f[p]), own, blocked)
+                                       for p in other):
+                stats["left"] += 1
+                continue
+            level[other] = hi_f[other]
+            stats["fixed"] += 1
     return stats

@@ -52,6 +52,7 @@ from slicefem.meshing._repair import (
     repair_mid_faces,
     repair_midpoints,
     repair_region_rings,
+    repair_region_vertices,
     repair_rings,
     repair_vertices,
 )
@@ -394,7 +395,7 @@ def reconstruct(
         tr = time.perf_counter()
         n_touch = _separate_touching(kind, v, nA, level_lower, c1, blocked, touch)
         rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
-                      np.concatenate([CA.vert_cls, CB.vert_cls], axis=1))
+                      np.concatenate([CA.vert_cls, CB.vert_cls], axis=1), touch)
         t_repair += time.perf_counter() - tr
         touch = _touching_vertices(kind, v, nA, level_upper, c2, len(S[k + 1].xy))
         rep["touching_pieces_moved"] = n_touch
@@ -484,7 +485,8 @@ def reconstruct(
     return Reconstruction(mesh, report, verification)
 
 
-def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, rounds=4):  # noqa: ANN001, ANN202
+def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch=None,  # noqa: ANN001, ANN202
+            rounds=8):
     """Repairs R1 (fans around contour edges), R2 (rings around cross edges) and R3
     (pieces at a slice vertex face-connected), on free pieces, until nothing changes.
 
@@ -494,7 +496,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
     contour = vcls == CONTOUR
     band = np.flatnonzero(contour.any(0)[v].any(1))
     out = {"rings_broken": 0, "rings_fixed": 0, "rings_left": 0, "pinched_vertices": 0,
-           "vertices_fixed": 0, "vertices_left": 0}
+           "vertices_fixed": 0, "vertices_left": 0, "region_rings_fixed": 0,
+           "region_rings_left": 0, "region_vertices_fixed": 0, "region_vertices_left": 0}
     if len(band) == 0:
         return out
     kb, vb, ob = kind[band], v[band], odd[band]
@@ -528,15 +531,19 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
         vstats = [repair_vertices(stars_l, lo, c1b, bb, contour),
                   repair_vertices(stars_u, up, c2b, bb, contour),
                   repair_midpoints(rings, lo, up, c1b, c2b, bb, an_rl | an_ru)]
-        rstats = [repair_region_rings(rings, lo, c1b, bb, an_rl.any(0)),
-                  repair_region_rings(rings, up, c2b, bb, an_ru.any(0))]
-        out["region_rings_fixed"] = out.get("region_rings_fixed", 0) + sum(
-            s_["fixed"] for s_ in rstats)
+        # materials: region surfaces (moves between levels of free pieces only)
+        n_sep = 0 if touch is None else _separate_touching(kb, vb, 0, lo, c1b, bb, touch)
+        vr = [repair_region_vertices(stars_l, lo, c1b, bb),
+              repair_region_vertices(stars_u, up, c2b, bb)]
         both = np.r_[lo, up]
         mstats = repair_mid_faces(mids, both, own2, blk2)
         lo[:], up[:] = both[:len(lo)], both[len(lo):]
+        rstats = [repair_region_rings(rings, lo, c1b, bb, an_rl.any(0)),
+                  repair_region_rings(rings, up, c2b, bb, an_ru.any(0))]
+        out["region_rings_fixed"] += sum(s_["fixed"] for s_ in rstats) + mstats["fixed"]
         out["region_rings_left"] = sum(s_["left"] for s_ in rstats) + mstats["left"]
-        out["region_rings_fixed"] += mstats["fixed"]
+        out["region_vertices_fixed"] += sum(s_["fixed"] for s_ in vr)
+        out["region_vertices_left"] = sum(s_["left"] for s_ in vr)
         if rnd == 0:
             out["rings_broken"] = sum(s_["broken"] for s_ in stats)
             out["pinched_vertices"] = sum(s_["pinched"] for s_ in vstats)
@@ -544,7 +551,11 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, round
         out["vertices_fixed"] += sum(s_["fixed"] for s_ in vstats)
         out["rings_left"] = sum(s_["left"] for s_ in stats)
         out["vertices_left"] = sum(s_["left"] for s_ in vstats)
-        if np.array_equal(before[0], lo) and np.array_equal(before[1], up):
+        # stop when a round changed nothing (a round whose repairs undo each other is
+        # not clean: the next one starts from the other state)
+        moved = n_sep + sum(s_["fixed"] for s_ in stats + vstats + rstats + vr + [mstats])
+        if moved == 0 or (np.array_equal(before[0], lo) and np.array_equal(before[1], up)
+                          and not n_sep and not any(s_["fixed"] for s_ in rstats + vr + [mstats])):
             break
     level_lower[band] = lo
     level_upper[band] = up
@@ -575,8 +586,8 @@ def _separate_touching(kind, v, nA, level_lower, c1, blocked, touch):  # noqa: A
     """A region absent from slice k may reach a contour vertex of slice k from the slab
     below and from the slab above: its region surface is then pinched there. The lower
     pieces of slab k doing so (free: contour carriers) move to the inner neighbour
-    level (the union is unchanged), or the outer one when that is blocked. In place;
-    returns the number of pieces moved."""
+    level (the union is unchanged; blocked ones stay). In place; returns the number of
+    pieces moved."""
     if not touch.any():
         return 0
     mid, lo_f, hi_f = _intermediate(level_lower, c1)
@@ -586,10 +597,14 @@ def _separate_touching(kind, v, nA, level_lower, c1, blocked, touch):  # noqa: A
     i1 = np.flatnonzero(mid & (kind == 1))
     at[i1] = touch[v[i1, 0]]
     idx = np.flatnonzero(at)
+    moved = 0
     for p in idx:  # few
         L, H = int(level_lower[p]), int(hi_f[p])
-        level_lower[p] = H if not blocked[L:H, p].any() else int(lo_f[p])
-    return len(idx)
+        if not blocked[L:H, p].any():
+            level_lower[p] = H
+            moved += 1
+
+    return moved
 
 
 #: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3.
