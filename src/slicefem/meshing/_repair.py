@@ -13,6 +13,7 @@ from the exact orientation of the parent); only broken rings are walked in Pytho
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -209,6 +210,34 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
     return stats
 
 
+@numba.njit(cache=True)
+def _union_find(n, a, b, sel):  # noqa: ANN001, ANN202
+    """Component labels (smallest member id) of ``n`` nodes linked by ``a[i]-b[i]``
+    where both ends are selected."""
+    parent = np.arange(n)
+    for i in range(len(a)):
+        x, y = a[i], b[i]
+        if not (sel[x] and sel[y]):
+            continue
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x != y:
+            if x < y:
+                parent[y] = x
+            else:
+                parent[x] = y
+    for i in range(n):
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        parent[i] = r
+    return parent
+
+
 def _face_keys(v: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     """Keys of the 4 faces of each tet ``(m, 4)``: face ``f`` omits slot ``f``."""
     out = np.empty((len(v), 4), np.int64)
@@ -252,14 +281,9 @@ class VertexStars:
         self.n = n
 
     def components(self, sel: NDArray[np.bool_]) -> NDArray[np.int64]:
-        """Component of every incidence (meaningful where ``sel``) within the subset."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
-        m = sel[self.a] & sel[self.b]
-        N = len(self.p)
-        g = coo_matrix((np.ones(int(m.sum())), (self.a[m], self.b[m])), shape=(N, N))
-        return connected_components(g, directed=False)[1]
+        """Component of every incidence (meaningful where ``sel``) within the subset
+        (union-find over the links with both ends selected, numba)."""
+        return _union_find(len(self.p), self.a, self.b, np.ascontiguousarray(sel, np.bool_))
 
 
 def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
@@ -352,9 +376,6 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
     anchor : (R, e) bool
         Cross edges to examine per level (an endpoint on a contour).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     from slicefem.meshing._classify import EXTERNAL, INTERNAL
 
     stats = {"pinched": 0, "fixed": 0, "left": 0}
@@ -382,8 +403,7 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
             e3 = kl & ku
             r_ = np.r_[inc[e1], N + inc[e2], inc[e3]]
             c_ = np.r_[s[e1], N + s[e2], N + inc[e3]]
-            g = coo_matrix((np.ones(len(r_)), (r_, c_)), shape=(2 * N, 2 * N))
-            _, comp = connected_components(g, directed=False)
+            comp = _union_find(2 * N, r_, c_, np.ones(2 * N, np.bool_))
             sel = np.r_[kl, ku]
             if not sel.any():
                 continue
