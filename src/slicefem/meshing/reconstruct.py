@@ -27,6 +27,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 import shapely
 from numpy.typing import NDArray
@@ -612,13 +613,22 @@ FLAT = 1e-9
 
 
 def _volumes(p, t):  # noqa: ANN001, ANN202
-    """Signed tet volumes, component-wise (no (m, 4, 3) gather, no np.cross)."""
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    i0, i1, i2, i3 = t.T
-    ax, ay, az = x[i1] - x[i0], y[i1] - y[i0], z[i1] - z[i0]
-    bx, by, bz = x[i2] - x[i0], y[i2] - y[i0], z[i2] - z[i0]
-    cx, cy, cz = x[i3] - x[i0], y[i3] - y[i0], z[i3] - z[i0]
-    return (ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)) / 6.0
+    """Signed tet volumes (numba, one pass: the array version gathers 12 coordinate
+    columns of a large mesh at random, 0.4-0.7 s for 2M tets)."""
+    return _volumes_nb(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(t, np.int64))
+
+
+@numba.njit(cache=True)
+def _volumes_nb(p, t):  # noqa: ANN001, ANN202
+    out = np.empty(len(t))
+    for i in range(len(t)):
+        a, b, c, d = t[i, 0], t[i, 1], t[i, 2], t[i, 3]
+        ax, ay, az = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
+        bx, by, bz = p[c, 0] - p[a, 0], p[c, 1] - p[a, 1], p[c, 2] - p[a, 2]
+        cx, cy, cz = p[d, 0] - p[a, 0], p[d, 1] - p[a, 1], p[d, 2] - p[a, 2]
+        out[i] = (ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx)
+                  + az * (bx * cy - by * cx)) / 6.0
+    return out
 
 
 def _flat(p, v):  # noqa: ANN001, ANN202
