@@ -38,9 +38,10 @@ outputs (in --out):
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="slicefem-demo", help="output folder (default: %(default)s)")
-    p.add_argument("--points", type=int, default=None,
-                   help="points per contour of the phantom (default: the phantom's)")
-    p.add_argument("--spacing", type=float, default=None, help="slice spacing in mm")
+    p.add_argument("--points", type=int, default=40,
+                   help="points per contour of the phantom (default: %(default)s)")
+    p.add_argument("--spacing", type=float, default=1.0,
+                   help="slice spacing in mm (default: %(default)s)")
     p.add_argument("--quick", action="store_true",
                    help="coarser phantom, P1 elements and small pictures (a smoke run)")
     p.add_argument("--no-render", action="store_true", help="skip the pictures")
@@ -94,12 +95,8 @@ def run(args: argparse.Namespace) -> int:
 
     st.start("phantom")
     tooth = phantoms.get("tooth")
-    params = {k: v for k, v in (("points_per_contour", args.points),
-                                ("slice_spacing", args.spacing)) if v is not None}
-    if args.quick:
-        params.setdefault("points_per_contour", 24)
-        params.setdefault("slice_spacing", 1.0)
-    stack = tooth.stack(**params)
+    points = min(args.points, 24) if args.quick else args.points
+    stack = tooth.stack(points_per_contour=points, slice_spacing=args.spacing)
     write_contours(stack, out / "tooth.json")
     report["input"] = {"slices": stack.n_slices, "contours": stack.n_contours,
                        "points": stack.n_points, "labels": list(stack.labels),
@@ -161,8 +158,9 @@ def run(args: argparse.Namespace) -> int:
         field_mesh = res.mesh.with_data(cell_data={"von_mises": res.von_mises})
         centre = mesh.points.mean(axis=0)
         clip = ClipPlane(origin=tuple(centre), normal=(0.0, -1.0, 0.0))
+        clim = (0.0, float(np.percentile(res.von_mises, 99.5)))
         img1 = render_scene(field_mesh, field="von_mises", mode="surface", clip=clip,
-                            size=size, cmap="inferno", out=out / "tooth_stress.png")
+                            size=size, cmap="turbo", clim=clim, out=out / "tooth_stress.png")
         spacing = 0.4 if args.quick else 0.25
         ct = tooth.ct_volume(spacing)
         img2 = render_scene(mesh, volumes=ct, tf="teeth", mode="dvr", clip=clip,

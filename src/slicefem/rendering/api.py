@@ -33,7 +33,8 @@ def render_scene(mesh: TetMesh | TriSurface | None = None, *, field: str | None 
                  shift: float = 0.0, shade: bool = True, sample_distance: float | None = None,
                  camera: ParallelCamera | None = None, size: tuple[int, int] = (256, 256),
                  azimuth: float = 30.0, elevation: float = 20.0, mapper: str = "auto",
-                 mesh_opacity: float = 1.0, cmap: str = "viridis", isovalues=(),
+                 mesh_opacity: float = 1.0, cmap: str = "viridis",
+                 clim: tuple[float, float] | None = None, isovalues=(),
                  mesh_color=(0.85, 0.85, 0.8),
                  background=(0.0, 0.0, 0.0), out: str | os.PathLike[str] | None = None
                  ) -> RenderedImage:
@@ -53,6 +54,8 @@ def render_scene(mesh: TetMesh | TriSurface | None = None, *, field: str | None 
         for opaque meshes); ``surface``: the mesh only.
     clip : ClipPlane or sequence
         Applied to the volumes (``clip_volume``) and the mesh (``clip_mesh``).
+    clim : (float, float), optional
+        Colour range of ``field`` (default: its full range).
     out : path, optional
         Write a PNG there (atomically).
 
@@ -79,7 +82,7 @@ def render_scene(mesh: TetMesh | TriSurface | None = None, *, field: str | None 
     meshes = []
     if mesh is not None:
         meshes.append(MeshLayer(mesh, field, cmap=cmap, opacity=mesh_opacity,
-                                color=tuple(mesh_color),
+                                color=tuple(mesh_color), clim=clim,
                                 clip_planes=clips if clip_mesh else ()))
     vclips = clips if clip_volume else ()
     boxes = [v.bounds for v in vols] + ([np.r_[mesh.points.min(0), mesh.points.max(0)]]
