@@ -256,9 +256,9 @@ class VertexStars:
     """
 
     def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], upper: bool,
-                 contour_any: NDArray[np.bool_]):
+                 contour_any: NDArray[np.bool_], fk: NDArray[np.int64] | None = None):
         n = int(v.max()) + 1 if v.size else 1
-        fk = _face_keys(v, n)
+        fk = _face_keys(v, n) if fk is None else fk
         slots = np.arange(4)
         in_layer = (slots[None, :] >= kind[:, None]) if upper else (slots[None, :] < kind[:, None])
         p_idx, s_idx = np.nonzero(in_layer)
@@ -640,10 +640,11 @@ class MidFaces:
     into the stacked piece arrays ``[lower (m); upper (m)]`` that is ``quad`` below.
     """
 
-    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64]):
+    def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64],
+                 fk: NDArray[np.int64] | None = None):
         m = len(v)
         n = int(v.max()) + 1 if v.size else 1
-        fk = _face_keys(v, n)
+        fk = _face_keys(v, n) if fk is None else fk
         slots = np.arange(4)
         # face f omits slot f; it is mixed unless it omits the only vertex of a side
         mixed = ~(((kind == 3)[:, None] & (slots == 3)) | ((kind == 1)[:, None] & (slots == 0)))
