@@ -197,12 +197,9 @@ PINCH_LOOPS = [
          [0.08652475842498529, 0.266295824562643], [0.17985065301015787, 0.0]],
     ],
 ]
-PINCH_FAILS = ("observed: P6 one non-manifold vertex (two umbrellas) at mid-slab, "
-               "(-0.114, -0.113, 0.271); P8 then fails on the odd Euler characteristic")
-
-
-@pytest.mark.xfail(PINCH_FAILS is not None, strict=True, reason=str(PINCH_FAILS))
 def test_nested_star_example():
+    """Once a mid-slab vertex pinch (two umbrellas at (-0.114, -0.113, 0.271)), found by the
+    property test; fixed by the region-surface repairs."""
     stack = ContourStack.from_arrays(PINCH_Z, [[np.array(lp) for lp in sl] for sl in PINCH_LOOPS])
     rep = verify(_reconstructed(stack), stack, expected_components=1, expected_genus=1)
     assert rep.passed, rep.summary()
