@@ -682,6 +682,8 @@ def _mesh_tetgen(P, F, pairs, seeds, cell_region, cell_maxvol, radius_edge, min_
     attr = np.asarray(attr).reshape(-1).astype(np.int64)
     if not np.array_equal(nodes[:len(used)], P[used]):
         raise MeshingError("TetGen moved an input point")
+    if attr.size and attr.max() > len(cell_region):
+        raise MeshingError(f"TetGen gave region attribute {int(attr.max())} for {len(cell_region)} cells")
     keep = attr > 0
     gid = np.r_[used, len(P) + np.arange(len(nodes) - len(used))]
     allp = np.r_[P, nodes[len(used):]]
@@ -1076,7 +1078,7 @@ def improve(
         try:
             cand = fn()
             ok, why, _ = check(cand)
-        except (MeshingError, RuntimeError, ValueError) as err:
+        except Exception as err:  # any mesher failure refuses this step, never the run
             cand, ok, why = None, False, f"{type(err).__name__}: {err}"
         entry: dict[str, Any] = {"name": name, "time_s": time.perf_counter() - t0,
                                  "accepted": False, "reason": why[:300]}
