@@ -153,24 +153,8 @@ def test_bad_scene_inputs(tmp_path):
         run_scene(scene)
 
 
-def _tooth_mesh_or_skip():
-    try:
-        from slicefem import phantoms  # noqa: F401
-        from slicefem.meshing.reconstruct import reconstruct  # noqa: F401
-    except ImportError as err:
-        pytest.skip(f"tooth phantom / reconstruction not available yet: {err}")
-    from slicefem._errors import MeshingError
-    from slicefem.simulation.scene import load_scene, scene_mesh
-
-    try:
-        return scene_mesh(*load_scene(SCENES / "molar_bite.toml"))
-    except MeshingError as err:  # owned by the reconstruction
-        pytest.skip(f"reconstruction of the molar scene's tooth fails for now: {err}")
-
-
 @pytest.mark.slow
 def test_molar_bite_scene(tmp_path):
-    _tooth_mesh_or_skip()
     res = run_scene(SCENES / "molar_bite.toml", output=tmp_path / "molar.vtu")
     np.testing.assert_allclose(res.applied_load, [0, 0, -200.0], atol=1e-8)
     total = sum(res.support_reactions.values()) + res.applied_load
