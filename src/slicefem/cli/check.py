@@ -7,10 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from slicefem._errors import InputError
-
 HELP = "verify a tet mesh: validity, manifoldness, topology and, with --contours, exact slices"
 EPILOG = """examples:
   slicefem check tooth.vtu --contours tooth.json
@@ -46,42 +42,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="report terraces without failing P4")
 
 
-def _read_mesh(path: Path):  # noqa: ANN202
-    """TetMesh from ``slicefem.io.read_mesh``, or meshio directly when that is absent."""
-    try:
-        from slicefem.io.mesh import read_mesh
-    except ImportError:
-        read_mesh = None
-    if read_mesh is not None:
-        return read_mesh(path)
-    import meshio
-
-    from slicefem.mesh import TetMesh
-
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        m = meshio.read(str(path))
-    except Exception as err:  # meshio raises many kinds
-        raise InputError(f"{path}: cannot read as a mesh: {err}") from None
-    blocks = [i for i, c in enumerate(m.cells) if c.type == "tetra"]
-    if not blocks:
-        raise InputError(f"{path}: the file holds no tetrahedra")
-    tets = np.concatenate([m.cells[i].data for i in blocks]).astype(np.int64)
-    region = None
-    if "region" in m.cell_data:
-        region = np.concatenate([np.asarray(m.cell_data["region"][i]).ravel() for i in blocks])
-    p = np.asarray(m.points, float)[:, :3]
-    v = np.einsum("ij,ij->i", p[tets[:, 1]] - p[tets[:, 0]],
-                  np.cross(p[tets[:, 2]] - p[tets[:, 0]], p[tets[:, 3]] - p[tets[:, 0]]))
-    tets[v < 0] = tets[v < 0][:, [1, 0, 2, 3]]
-    return TetMesh(p, tets, region)
-
-
 def run(args: argparse.Namespace) -> int:
+    from slicefem.io import read_mesh
     from slicefem.meshing.verify import _jsonable, verify
 
-    mesh = _read_mesh(Path(args.mesh))
+    mesh = read_mesh(Path(args.mesh))
     stack = None
     if args.contours:
         from slicefem.io import read_contours

@@ -45,46 +45,15 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _read(path: str, labels: str | None):  # noqa: ANN202
-    try:
-        from slicefem.io.contours import read_contours
-    except ImportError:  # pragma: no cover - the reader is part of the package
-        read_contours = None
-    if read_contours is not None:
-        return read_contours(path, labels=labels)
-    from slicefem.contours import ContourStack  # pragma: no cover
-
-    doc = json.loads(Path(path).read_text())  # pragma: no cover
-    z = [s["z"] for s in doc["slices"]]  # pragma: no cover
-    loops = [[c["points"] for c in s["contours"]] for s in doc["slices"]]  # pragma: no cover
-    labs = [[c.get("label", "solid") for c in s["contours"]] for s in doc["slices"]]  # pragma: no cover
-    return ContourStack.from_arrays(z, loops, labs, source=str(path))  # pragma: no cover
-
-
-def _write(mesh, path: Path) -> None:  # noqa: ANN001
-    try:
-        from slicefem.io.mesh import write_mesh
-    except ImportError:  # pragma: no cover
-        write_mesh = None
-    if write_mesh is not None:
-        write_mesh(mesh, path)
-        return
-    import meshio  # pragma: no cover
-
-    with atomic_path(path) as tmp:  # pragma: no cover
-        meshio.write(str(tmp), meshio.Mesh(
-            mesh.points, [("tetra", mesh.tets)], cell_data={"region": [mesh.region]},
-            field_data={n: [r, 3] for r, n in mesh.region_names.items()}))
-
-
 def run(args: argparse.Namespace) -> int:
+    from slicefem.io import read_contours, write_mesh
     from slicefem.meshing.reconstruct import reconstruct
 
     if args.tolerance is not None and not args.tolerance >= 0:
         raise InputError(f"--tolerance must be >= 0; got {args.tolerance}")
     if args.size is not None and not args.size > 0:
         raise InputError(f"--size must be positive; got {args.size}")
-    stack = _read(args.input, args.labels)
+    stack = read_contours(args.input, labels=args.labels)
     out = Path(args.output)
     progress = not args.no_progress and sys.stderr.isatty()
     failed: VerificationError | None = None
@@ -108,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         if verification is not None and hasattr(verification, "summary"):
             print(verification.summary())  # noqa: T201
         return 1
-    _write(mesh, out)
+    write_mesh(mesh, out)
     t = report.get("times", {})
     lines = [
         f"reconstructed {stack.n_slices} slices, {stack.n_contours} contours, "
