@@ -42,12 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            mod = importlib.import_module(f"slicefem.cli.{name}")
-        except ModuleNotFoundError as err:
-            if err.name != f"slicefem.cli.{name}":
-                raise
-            continue  # a subcommand not built yet
+        mod = importlib.import_module(f"slicefem.cli.{name}")
         p = sub.add_parser(
             name,
             help=mod.HELP,
