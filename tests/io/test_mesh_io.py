@@ -12,24 +12,13 @@ from slicefem._errors import InputError
 from slicefem.io.mesh import read_mesh, write_mesh
 from slicefem.mesh import TetMesh, check_mesh
 from slicefem.meshing.patches import boundary_patches
-
-_KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7],
-                  [0, 4, 6, 7]])
+from slicefem.simulation import meshgen
 
 
 def box_mesh(n=(3, 2, 2), size=(1.0, 1.0, 1.0), split_x=0.5):
-    nx, ny, nz = n
-    g = np.stack(np.meshgrid(*[np.linspace(0, s, k + 1) for s, k in zip(size, n)], indexing="ij"),
-                 axis=-1).reshape(-1, 3)
-    idx = np.arange(len(g)).reshape(nx + 1, ny + 1, nz + 1)
-    i, j, k = (a.ravel() for a in np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz),
-                                               indexing="ij"))
-    corners = np.stack([idx[i + dx, j + dy, k + dz] for dx in (0, 1) for dy in (0, 1)
-                        for dz in (0, 1)], axis=1)
-    tets = corners[:, [0, 4, 2, 6, 1, 5, 3, 7]][:, _KUHN].reshape(-1, 4)
-    p = g[tets]
-    vol = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
-    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]
+    """A Kuhn-split box, two regions split at ``x = split_x``, irregular coordinates."""
+    base = meshgen.box_mesh(n, size)
+    g, tets = base.points, base.tets
     region = np.where(g[tets].mean(axis=1)[:, 0] > split_x, 2, 1).astype(np.int32)
     # Irregular point coordinates: the round trip must keep all digits.
     g = g + 1e-3 * np.sin(np.arange(g.size)).reshape(g.shape) * (0 < g).all(axis=1)[:, None] \

@@ -7,32 +7,16 @@ import pytest
 
 from slicefem.mesh import TetMesh, boundary_faces
 from slicefem.meshing.patches import boundary_patches, face_owners
-
-# Six tets of the Kuhn split of the unit cube, all with the same orientation sign.
-_KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7],
-                  [0, 4, 6, 7]])
+from slicefem.simulation import meshgen
 
 
 def box_mesh(n=(3, 3, 2), size=(1.0, 1.0, 1.0), split_x=None):
     """A structured tet mesh of a box; region 2 where the tet centre has x > split_x."""
-    nx, ny, nz = n
-    g = np.stack(np.meshgrid(*[np.linspace(0, s, k + 1) for s, k in zip(size, n)], indexing="ij"),
-                 axis=-1).reshape(-1, 3)
-    idx = np.arange(len(g)).reshape(nx + 1, ny + 1, nz + 1)
-    i, j, k = (a.ravel() for a in np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz),
-                                               indexing="ij"))
-    corners = np.stack([idx[i + dx, j + dy, k + dz] for dx in (0, 1) for dy in (0, 1)
-                        for dz in (0, 1)], axis=1)  # bit order x,y,z → 4x+2y+z
-    # Kuhn table above is in bit order (x=1, y=2, z=4); convert to this order.
-    perm = np.array([0, 4, 2, 6, 1, 5, 3, 7])
-    tets = corners[:, perm][:, _KUHN].reshape(-1, 4)
-    p = g[tets]
-    vol = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
-    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]
-    region = np.ones(len(tets), np.int32)
+    base = meshgen.box_mesh(n, size)
+    region = np.ones(base.n_tets, np.int32)
     if split_x is not None:
-        region[g[tets].mean(axis=1)[:, 0] > split_x] = 2
-    return TetMesh(g, tets, region, {1: "enamel", 2: "dentin"})
+        region[base.points[base.tets].mean(axis=1)[:, 0] > split_x] = 2
+    return TetMesh(base.points, base.tets, region, {1: "enamel", 2: "dentin"})
 
 
 def _area_normal(mesh, faces):
