@@ -11,8 +11,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from typing import Any
 
@@ -25,44 +23,21 @@ from slicefem.mesh import TetMesh
 __all__ = ["cgal_delaunay_tets", "cgal_slab_delaunay", "rasterised_pipeline"]
 
 
-def _shm() -> str | None:
-    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
-
-
 def cgal_delaunay_tets(points: NDArray[np.float64]) -> tuple[NDArray[np.int64], float, float]:
     """CGAL Delaunay of ``points`` with the finite tets as an ``(m, 4)`` index array.
 
-    Returns ``(tets, t_insert, t_extract)``. Extraction: CGAL's text dump (``write_to_file``
-    to a RAM disk, ~1 µs per cell, parsed by numpy) plus one pass over
-    ``finite_vertices()`` to map the dump's vertex order back to the input (the dump
-    prints rounded coordinates, so they are never used to identify points).
+    Returns ``(tets, t_insert, t_extract)``. Insertion and extraction are the
+    reconstruction's own (:mod:`slicefem.meshing._slab`: CGAL's text dump parsed by numpy,
+    vertex order mapped back through ``finite_vertices()``), so the lower bound pays
+    exactly what the reconstruction pays for its Delaunay step.
     """
-    from CGAL.CGAL_Kernel import Point_3
-    from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
+    from slicefem.meshing._slab import finite_cells, triangulate
 
+    pts = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
-    dt = Delaunay_triangulation_3()
-    dt.insert([Point_3(x, y, z) for x, y, z in np.asarray(points, float).tolist()])
+    dt = triangulate(pts)
     t1 = time.perf_counter()
-    order = np.array([(p.x(), p.y(), p.z()) for p in (v.point() for v in dt.finite_vertices())])
-    fd, name = tempfile.mkstemp(suffix=".cgal", dir=_shm())
-    os.close(fd)
-    try:
-        dt.write_to_file(name)
-        with open(name, "rb") as fh:
-            raw = fh.read()
-    finally:
-        os.unlink(name)
-    n = len(order)
-    lines = raw.split(b"\n", n + 3)
-    m = int(lines[n + 2])
-    cells = np.array(lines[n + 3].split(maxsplit=4 * m)[: 4 * m], dtype=np.int64).reshape(m, 4)
-    cells = cells[(cells > 0).all(axis=1)] - 1
-    ia = np.lexsort(order.T[::-1])
-    ib = np.lexsort(np.asarray(points, float).T[::-1])
-    perm = np.empty(n, np.int64)
-    perm[ia] = ib
-    tets = perm[cells]
+    tets = finite_cells(dt, pts)
     return tets, t1 - t0, time.perf_counter() - t1
 
 

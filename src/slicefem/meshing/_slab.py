@@ -16,7 +16,7 @@ import tempfile
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["delaunay_3"]
+__all__ = ["delaunay_3", "finite_cells", "triangulate"]
 
 
 def _tmpdir() -> str | None:
@@ -37,16 +37,28 @@ def delaunay_3(points: NDArray[np.float64]) -> NDArray[np.int64]:
         Indices into ``points``, each tet positively oriented
         (``det[p1 - p0, p2 - p0, p3 - p0] > 0`` by CGAL's exact orientation).
     """
-    from CGAL.CGAL_Kernel import Point_3
-    from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
-
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    dt = Delaunay_triangulation_3()
-    dt.insert([Point_3(x, y, z) for x, y, z in pts.tolist()])
+    dt = triangulate(pts)
     if dt.number_of_vertices() != len(pts):
         raise ValueError("points must be distinct")
     if dt.dimension() < 3:
         raise ValueError("points are coplanar")
+    return finite_cells(dt, pts)
+
+
+def triangulate(points: NDArray[np.float64]):  # noqa: ANN201
+    """CGAL ``Delaunay_triangulation_3`` of ``(n, 3)`` points (exact predicates)."""
+    from CGAL.CGAL_Kernel import Point_3
+    from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
+
+    dt = Delaunay_triangulation_3()
+    dt.insert([Point_3(x, y, z) for x, y, z in np.asarray(points, dtype=np.float64).tolist()])
+    return dt
+
+
+def finite_cells(dt, pts: NDArray[np.float64]) -> NDArray[np.int64]:  # noqa: ANN001
+    """The finite cells of ``dt`` (built from ``pts``) as ``(m, 4)`` indices into ``pts``,
+    read through CGAL's text dump."""
     order = np.array([(p.x(), p.y(), p.z()) for p in (v.point() for v in dt.finite_vertices())])
     fd, name = tempfile.mkstemp(suffix=".cgal", dir=_tmpdir())
     os.close(fd)
