@@ -285,6 +285,19 @@ class VertexStars:
         (union-find over the links with both ends selected, numba)."""
         return _union_find(len(self.p), self.a, self.b, np.ascontiguousarray(sel, np.bool_))
 
+    def split_vertices(self, sel: NDArray[np.bool_]
+                       ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        """Vertices whose selected incidences form more than one component.
+
+        Returns ``(comp, idx, bad)``: the components (as :meth:`components`), the selected
+        incidences, and the vertices met by two or more components.
+        """
+        comp = self.components(sel)
+        idx = np.flatnonzero(sel)
+        cmax = int(comp.max()) + 1
+        pair = np.unique(self.vert[idx] * cmax + comp[idx]) // cmax
+        return comp, idx, np.flatnonzero(np.bincount(pair, minlength=self.n) > 1)
+
 
 def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
                     blocked: NDArray[np.bool_], contour: NDArray[np.bool_]) -> dict[str, int]:
@@ -322,12 +335,7 @@ def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[n
             sel = at & (kept_inc if want else ~kept_inc) & has_kept[vert_all]
             if not sel.any():
                 continue
-            comp = stars.components(sel)
-            idx = np.flatnonzero(sel)
-            cmax = int(comp.max()) + 1
-            pair = np.unique(vert_all[idx] * cmax + comp[idx]) // cmax
-            cnt = np.bincount(pair, minlength=n)
-            bad = np.flatnonzero(cnt > 1)
+            comp, idx, bad = stars.split_vertices(sel)
             stats["pinched"] += len(bad)
             anchor_cls = INTERNAL if want else EXTERNAL
             for x in bad:
@@ -698,18 +706,14 @@ def repair_region_vertices(stars: VertexStars, level: NDArray[np.int64], own: ND
     R = own.shape[0]
     if R < 2 or len(stars.p) == 0:
         return stats
-    p_all, vert_all, n = stars.p, stars.vert, stars.n
+    p_all, vert_all = stars.p, stars.vert
     lo_f = (own == INTERNAL).sum(0)
     hi_f = lo_f + (own == CONTOUR).sum(0)
     for r in range(1, R + 1):
         sel = level[p_all] == r
         if not sel.any():
             continue
-        comp = stars.components(sel)
-        idx = np.flatnonzero(sel)
-        cmax = int(comp.max()) + 1
-        pair = np.unique(vert_all[idx] * cmax + comp[idx]) // cmax
-        bad = np.flatnonzero(np.bincount(pair, minlength=n) > 1)
+        comp, idx, bad = stars.split_vertices(sel)
         stats["pinched"] += len(bad)
         for x in bad:
             sx = idx[vert_all[idx] == x]
