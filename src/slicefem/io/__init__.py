@@ -14,8 +14,7 @@ read_mesh, write_mesh  TetMesh via meshio (patches, groups)        ``io.mesh``
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from slicefem._lazy import lazy_getattr
 
 _LAZY = {
     "read_contours": "contours",
@@ -31,7 +30,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(f"slicefem.io.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'slicefem.io' has no attribute {name!r}")
+__getattr__ = lazy_getattr("slicefem.io", _LAZY)

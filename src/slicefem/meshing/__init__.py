@@ -13,9 +13,7 @@ be shadowed by the submodule as soon as the submodule is imported.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from slicefem._lazy import lazy_getattr
 from slicefem.meshing.improve import improve
 from slicefem.meshing.reconstruct import reconstruct
 from slicefem.meshing.verify import verify
@@ -29,7 +27,4 @@ _LAZY = {
 __all__ = sorted([*_LAZY, "improve", "reconstruct", "verify"])
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(f"slicefem.meshing.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'slicefem.meshing' has no attribute {name!r}")
+__getattr__ = lazy_getattr("slicefem.meshing", _LAZY)

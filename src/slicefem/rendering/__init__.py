@@ -25,8 +25,7 @@ signed_distance_volume  contours → SDF; mesh → labels; field → grid     ``
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from slicefem._lazy import lazy_getattr
 
 _LAZY = {
     "render_scene": "api", "MODES": "api",
@@ -48,7 +47,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(f"slicefem.rendering.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'slicefem.rendering' has no attribute {name!r}")
+__getattr__ = lazy_getattr("slicefem.rendering", _LAZY)

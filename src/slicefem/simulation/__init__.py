@@ -10,8 +10,7 @@ Units: mm, N, MPa throughout (energies in N·mm). Main entry points:
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from slicefem._lazy import lazy_getattr
 
 _LAZY = {
     "Material": "materials", "PRESETS": "materials", "preset": "materials",
@@ -35,7 +34,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(f"slicefem.simulation.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'slicefem.simulation' has no attribute {name!r}")
+__getattr__ = lazy_getattr("slicefem.simulation", _LAZY)
