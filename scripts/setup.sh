@@ -5,7 +5,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PY=${PYTHON:-python3}
-APT_PACKAGES="libsuitesparse-dev calculix-ccx invesalius-examples"
+# libopenblas0-pthread: Debian's default BLAS is the netlib reference one, and CHOLMOD's
+# supernodal factorisation runs ~9x slower on it (192k-DOF 3D elasticity: 170 s vs 18 s
+# here); installing OpenBLAS switches libblas.so.3 / liblapack.so.3 through alternatives.
+APT_PACKAGES="libsuitesparse-dev libopenblas0-pthread calculix-ccx invesalius-examples"
 
 if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
   missing=""
