@@ -153,3 +153,18 @@ def test_info_on_rtstruct(capsys):
     assert s["z_range"] == [-200.0, -180.0]
     assert main(["info", path, "--labels", "liver"]) == 2
     assert "ROI 'liver'" in capsys.readouterr().err
+
+
+def test_closed_stdout_pipe_gives_no_traceback(tmp_path):
+    """``slicefem info stack.json | head -0``: the reader is gone before anything is
+    written; the command ends quietly instead of printing a BrokenPipeError traceback."""
+    import subprocess
+
+    path = tmp_path / "c.json"
+    assert main(["phantom", "cylinder", "-o", str(path)]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "slicefem", "info", str(path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # nothing will ever read
+    _, err = proc.communicate(timeout=120)
+    assert b"Traceback" not in err and b"Exception ignored" not in err, err.decode()
+    assert proc.returncode == 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -65,12 +66,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        return int(args.func(args))
+        rc = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe fails here, inside the handler below
+        return rc
     except (InputError, FileNotFoundError, IsADirectoryError) as err:
         print(f"slicefem {args.command}: error: {err}", file=sys.stderr)  # noqa: T201
         return EXIT_BAD_INPUT
     except SlicefemError as err:
         print(f"slicefem {args.command}: failed: {err}", file=sys.stderr)  # noqa: T201
+        return EXIT_FAILED
+    except BrokenPipeError:
+        # The reader went away (``slicefem check ... | head``): no traceback, and no second
+        # BrokenPipeError when the interpreter flushes stdout at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_FAILED
 
 
