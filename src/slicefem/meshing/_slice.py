@@ -7,7 +7,11 @@ spacing, or Triangle's quality refinement ``q`` + area bound); a coarse exterior
 void points, rotated from slice to slice so that xy positions never repeat; and, in a second pass, *void points* taken from the neighbour slices (the
 circumcentres of the neighbour's in-domain triangles that fall outside this slice's
 regions, spec Step 1b-3): they give a region with no partner a mid-slab end instead of
-a zero-volume sheet or a terrace.
+a zero-volume sheet or a terrace; and the Boissonnat–Geiger neighbour Voronoi vertices
+(spec Step 1b-1): circumcentres of the neighbour's *contours-only* Delaunay triangles
+outside a region there, falling inside it here — medial-axis points of the neighbour's
+gaps and concavities, which put a vertex of this slice under each saddle of a
+bifurcation. Free grid points closer than half the spacing to these points give way.
 
 Only the point sets and the contour sub-edges are used downstream: the triangulation
 used for classification is read back from the slab Delaunay (spec Step 2).
@@ -131,6 +135,11 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
     n_c = np.array([len(lp) for lp in loops], dtype=np.int64)
     start = np.r_[0, np.cumsum(n_c)[:-1]]
     grid = np.empty((0, 2)) if quality else _grid_points(sl, frame, spacing, k)
+    if len(extra) and len(grid):
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(extra.reshape(-1, 2)).query(grid, k=1)
+        grid = grid[d >= 0.5 * spacing]
     xy = np.concatenate([*loops, frame, extra.reshape(-1, 2), grid])
     seg = []
     marker = []
@@ -246,8 +255,52 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
     return cc[np.sort(first)]
 
 
+def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
+                   ) -> NDArray[np.float64]:
+    """Boissonnat–Geiger neighbour Voronoi vertices (spec Step 1b-1) for ``target``.
+
+    The donor's contours alone are triangulated (constrained Delaunay of the contour
+    vertices over their convex hull, Triangle ``-pc``); the circumcentre ``c`` of a donor
+    triangle of fill ``f`` (0 = gap, or a lower nested solid) that lies in the donor's
+    same fill class but inside a higher one of ``target`` (``U_j = {id >= j}``) is a
+    medial-axis point of a donor gap or concavity above a solid of the target. Kept at
+    least ``VOID_CLEARANCE * spacing`` from the target's contours, one per cell of a
+    ``spacing / 2`` grid (deterministic)."""
+    from slicefem.meshing._classify import circumcentres
+
+    loops = donor_slice.loops
+    n_c = np.array([len(lp) for lp in loops], dtype=np.int64)
+    start = np.r_[0, np.cumsum(n_c)[:-1]]
+    seg = np.concatenate([np.c_[s0 + np.arange(n), s0 + (np.arange(n) + 1) % n]
+                          for s0, n in zip(start, n_c)])
+    out = triangle.triangulate({"vertices": np.concatenate(loops), "segments": seg}, "pcQ")
+    v = np.asarray(out["vertices"], dtype=np.float64)
+    tri = np.asarray(out["triangles"], dtype=np.int64)
+    if len(tri) == 0:
+        return np.empty((0, 2))
+    cen = v[tri].mean(axis=1)
+    fill = donor_slice.region_at(cen[:, 0], cen[:, 1])
+    cc = circumcentres(v[tri])
+    ok = np.isfinite(cc).all(1)
+    cc, fill = cc[ok], fill[ok]
+    fd = donor_slice.region_at(cc[:, 0], cc[:, 1])
+    ft = target.region_at(cc[:, 0], cc[:, 1])
+    cc = cc[(fd == fill) & (ft > fill)]
+    if len(cc) == 0:
+        return cc
+    cc = cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing]
+    cell = np.floor(cc / (0.5 * spacing)).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    cc = cc[np.sort(first)]
+    # Medial axes of symmetric gaps are exact lines of symmetry: jitter like the grid so
+    # that the points stay in general position with the contour points of both slices.
+    rng = np.random.default_rng([JITTER_SEED, k, 1])
+    return cc + rng.uniform(-JITTER, JITTER, cc.shape) * spacing
+
+
 def slice_point_sets(stack: ContourStack, *, size: float | None = None,
-                     void_points: bool = True, quality: bool = False) -> list[SlicePoints]:
+                     void_points: bool = True, medial_points: bool = False,
+                     quality: bool = False) -> list[SlicePoints]:
     """Point sets of every slice (spec Step 1a–1c).
 
     Parameters
@@ -257,6 +310,12 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
         Interior spacing; default max(local slab height, median contour edge length).
     void_points : bool, default: True
         Add the neighbours' circumcentres outside this slice's regions (Step 1b-3).
+    medial_points : bool, default: False
+        Add the neighbours' contours-only Voronoi vertices inside this slice's regions
+        (Step 1b-1, Boissonnat–Geiger); only with ``void_points``. Off by default:
+        on the hard cases they change volumes by < 1e-4 relative and the shapes both
+        ways (y_split min dihedral 0.17° → 0.65°, two_to_two 2.4° → 0.04°), since the
+        interior grid already puts vertices near every saddle.
     quality : bool, default: False
         Interior points from Triangle's quality refinement (``-q25 -a``) instead of a
         jittered hexagonal grid. Better-shaped triangles, but the refinement grades
@@ -274,8 +333,10 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
         return first
     out = []
     for k, sl in enumerate(stack.slices):
-        extra = [_void_points(first[j], stack.slices[j], sl, spacing[k]) for j in (k - 1, k + 1)
-                 if 0 <= j < stack.n_slices]
+        nbr = [j for j in (k - 1, k + 1) if 0 <= j < stack.n_slices]
+        extra = [_void_points(first[j], stack.slices[j], sl, spacing[k]) for j in nbr]
+        if medial_points:
+            extra += [_medial_points(stack.slices[j], sl, spacing[k], k) for j in nbr]
         extra = np.concatenate(extra) if extra else np.empty((0, 2))
         if len(extra):
             # drop points that repeat (both neighbours may propose the same circumcentre)
