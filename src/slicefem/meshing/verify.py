@@ -49,11 +49,10 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
+import numba
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from slicefem._errors import InvalidMeshError, VerificationError
 from slicefem.contours import ContourStack
@@ -210,6 +209,188 @@ def _where(p: NDArray[np.float64], limit: int = _MAX_WHERE) -> list[list[float]]
     return [[float(v) for v in row] for row in p]
 
 
+# ----------------------------------------------------------------------------- compiled kernels
+# One pass each over the tets (numba), instead of chains of whole-array numpy expressions
+# that each gather and copy (m, 4) or (4m, 3) temporaries.
+_C_MIX0 = np.uint64(0x9E3779B97F4A7C15)
+_C_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+
+
+@numba.njit(cache=True, nogil=True)
+def _face_codes_nb(tets, faces, n):  # noqa: ANN001, ANN202
+    """Per face slot ``4 t + f``: the code ``(a n + b) n + c`` of its sorted vertices and the
+    parity of the permutation that sorts it (``n**3`` must fit an int64)."""
+    m = tets.shape[0]
+    code = np.empty(4 * m, np.int64)
+    par = np.empty(4 * m, np.int8)
+    for t in range(m):
+        for f in range(4):
+            a = tets[t, faces[f, 0]]
+            b = tets[t, faces[f, 1]]
+            c = tets[t, faces[f, 2]]
+            p = 0
+            if a > b:
+                a, b = b, a
+                p ^= 1
+            if b > c:
+                b, c = c, b
+                p ^= 1
+            if a > b:
+                a, b = b, a
+                p ^= 1
+            code[4 * t + f] = (a * n + b) * n + c
+            par[4 * t + f] = p
+    return code, par
+
+
+@numba.njit(cache=True, nogil=True)
+def _groups_nb(sc, order):  # noqa: ANN001, ANN202
+    """Groups of equal values of the sorted ``sc = code[order]``: (values, inverse, counts,
+    starts)."""
+    k = len(sc)
+    ng = 0
+    for i in range(k):
+        if i == 0 or sc[i] != sc[i - 1]:
+            ng += 1
+    vals = np.empty(ng, sc.dtype)
+    starts = np.empty(ng, np.int64)
+    counts = np.zeros(ng, np.int64)
+    inv = np.empty(k, np.int64)
+    g = -1
+    for i in range(k):
+        if i == 0 or sc[i] != sc[i - 1]:
+            g += 1
+            vals[g] = sc[i]
+            starts[g] = i
+        counts[g] += 1
+        inv[order[i]] = g
+    return vals, inv, counts, starts
+
+
+@numba.njit(cache=True, nogil=True)
+def _components_nb(n, a, b):  # noqa: ANN001, ANN202
+    """Connected components (union-find) of ``n`` nodes linked by ``a[i]–b[i]``, numbered
+    0, 1, … in the order of their smallest node (as scipy's ``connected_components``)."""
+    parent = np.arange(n)
+    for i in range(len(a)):
+        x, y = a[i], b[i]
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x < y:
+            parent[y] = x
+        elif y < x:
+            parent[x] = y
+    lab = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):  # roots are the smallest members: parent[i] <= i, labelled before i
+        r = parent[i]
+        if r == i:
+            lab[i] = k
+            k += 1
+        else:
+            r = parent[r]
+            while parent[r] != r:
+                r = parent[r]
+            parent[i] = r
+            lab[i] = lab[r]
+    return lab
+
+
+@numba.njit(cache=True, nogil=True)
+def _plane_face_slots_nb(tets, faces, ps):  # noqa: ANN001, ANN202
+    """Face slots whose three vertices lie on the same slice plane (``ps >= 0``)."""
+    m = tets.shape[0]
+    out = np.empty(4 * m, np.int64)
+    k = 0
+    for t in range(m):
+        for f in range(4):
+            s = ps[tets[t, faces[f, 0]]]
+            if s >= 0 and ps[tets[t, faces[f, 1]]] == s and ps[tets[t, faces[f, 2]]] == s:
+                out[k] = 4 * t + f
+                k += 1
+    return out[:k].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _tet_zrange_nb(z, tets):  # noqa: ANN001, ANN202
+    m = tets.shape[0]
+    lo = np.empty(m)
+    hi = np.empty(m)
+    for t in range(m):
+        a = z[tets[t, 0]]
+        b = a
+        for j in range(1, 4):
+            v = z[tets[t, j]]
+            a = min(a, v)
+            b = max(b, v)
+        lo[t], hi[t] = a, b
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_slots_nb(tets, edges, cand, n):  # noqa: ANN001, ANN202
+    """Tet-edge slots ``6 t + e`` with both ends in ``cand``, and their codes
+    ``min * n + max``."""
+    m = tets.shape[0]
+    slots = np.empty(6 * m, np.int64)
+    code = np.empty(6 * m, np.int64)
+    k = 0
+    for t in range(m):
+        for e in range(6):
+            a, b = tets[t, edges[e, 0]], tets[t, edges[e, 1]]
+            if cand[a] and cand[b]:
+                slots[k] = 6 * t + e
+                code[k] = min(a, b) * n + max(a, b)
+                k += 1
+    return slots[:k].copy(), code[:k].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _multi_label_nb(tets, label, n):  # noqa: ANN001, ANN202
+    """Whether the tets at each vertex carry more than one ``label`` (one per tet)."""
+    first = np.full(n, -1, np.int64)
+    multi = np.zeros(n, np.bool_)
+    for t in range(tets.shape[0]):
+        lab = label[t]
+        for j in range(4):
+            v = tets[t, j]
+            if first[v] < 0:
+                first[v] = lab
+            elif first[v] != lab:
+                multi[v] = True
+    return multi
+
+
+@numba.njit(cache=True, nogil=True)
+def _tet_hashes_nb(rank, tets, region):  # noqa: ANN001, ANN202
+    """One order-free 64-bit mixing hash per tet (sorted vertex ranks, then region)."""
+    m = tets.shape[0]
+    out = np.empty(m, np.uint64)
+    r = np.empty(4, np.int64)
+    for t in range(m):
+        for j in range(4):
+            r[j] = rank[tets[t, j]]
+        for i, j in ((0, 1), (2, 3), (0, 2), (1, 3), (1, 2)):
+            if r[i] > r[j]:
+                r[i], r[j] = r[j], r[i]
+        h = np.uint64(region[t]) * _C_MIX0
+        for j in range(4):
+            h = (h ^ np.uint64(r[j])) * _C_MIX1
+            h ^= h >> np.uint64(31)
+        out[t] = h
+    return out
+
+
+def _face_rows(tets: NDArray[np.int64], slots: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Vertex rows ``(k, 3)`` of face slots ``4 t + f`` (``TET_FACES`` orientation)."""
+    slots = np.asarray(slots, np.int64)
+    return tets[(slots // 4)[:, None], TET_FACES[slots % 4]]
+
+
 # ----------------------------------------------------------------------------- keys
 def _uniq(code: NDArray[np.int64]) -> tuple[NDArray, NDArray[np.int64], NDArray[np.int64],
                                             NDArray[np.int64], NDArray[np.int64]]:
@@ -220,14 +401,8 @@ def _uniq(code: NDArray[np.int64]) -> tuple[NDArray, NDArray[np.int64], NDArray[
     """
     order = np.argsort(code)
     s = code[order]
-    flag = np.ones(len(s), bool)
-    flag[1:] = s[1:] != s[:-1]
-    ids = np.cumsum(flag) - 1
-    inv = np.empty(len(s), np.int64)
-    inv[order] = ids
-    starts = np.flatnonzero(flag)
-    counts = np.diff(np.r_[starts, len(s)]).astype(np.int64)
-    return s[starts], inv, counts, order, starts
+    vals, inv, counts, starts = _groups_nb(s, order)
+    return vals, inv, counts, order, starts
 
 
 def _row_codes(rows: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -249,11 +424,8 @@ def _row_codes(rows: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDAr
 
 def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
     """Connected-component label of each node of the graph with links ``a[i]–b[i]``."""
-    if n_nodes == 0:
-        return np.zeros(0, np.int64)
-    g = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n_nodes, n_nodes)).tocsr()
-    _, lab = connected_components(g, directed=False)
-    return lab.astype(np.int64)
+    return _components_nb(int(n_nodes), np.ascontiguousarray(a, np.int64),
+                          np.ascontiguousarray(b, np.int64))
 
 
 def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
@@ -264,16 +436,6 @@ def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: in
     nl = int(label.max()) + 1
     vals = _uniq(key.astype(np.int64) * nl + label)[0]
     return np.bincount(vals // nl, minlength=n_keys)
-
-
-def _multi_label(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
-                 ) -> NDArray[np.bool_]:
-    """Whether the nodes of each key carry more than one label, ``(n_keys,)``."""
-    mn = np.full(n_keys, np.iinfo(np.int64).max)
-    mx = np.full(n_keys, -1)
-    np.minimum.at(mn, key, label)
-    np.maximum.at(mx, key, label)
-    return (mx >= 0) & (mn != mx)
 
 
 def _sort_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -446,14 +608,9 @@ def mesh_fingerprint(mesh: TetMesh) -> str:
     order = np.lexsort(pts.T[::-1])
     rank = np.empty(len(pts), np.int64)
     rank[order] = np.arange(len(pts))
-    t = _sort_rows(rank[mesh.tets]).astype(np.uint64) if mesh.n_tets else np.zeros((0, 4),
-                                                                                   np.uint64)
     # One 64-bit mixing hash per tet (with its region); the sorted hashes are order-free.
-    hsh = np.asarray(mesh.region, np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-    with np.errstate(over="ignore"):
-        for j in range(4):
-            hsh = (hsh ^ t[:, j]) * np.uint64(0xBF58476D1CE4E5B9)
-            hsh ^= hsh >> np.uint64(31)
+    hsh = _tet_hashes_nb(rank, np.ascontiguousarray(mesh.tets, np.int64),
+                         np.ascontiguousarray(mesh.region, np.int64))
     h = hashlib.sha256()
     h.update(pts[order].tobytes())
     h.update(np.sort(hsh).tobytes())
@@ -592,13 +749,12 @@ def slice_sections(mesh: TetMesh, stack: ContourStack, *, atol: float | None = N
 
 def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
     """All section triangles: (tri xy, region, slice, in_plane_face_flag, duplicate_claims)."""
+    tets = np.ascontiguousarray(tets, np.int64)
     ps = _point_slice(pts[:, 2], zs, atol)
     # In-plane faces (all 3 vertices on the same plane), once per (face, region).
-    f = tets[:, TET_FACES].reshape(-1, 3)
-    fs = ps[f]
-    inpl = (fs[:, 0] >= 0) & (fs[:, 0] == fs[:, 1]) & (fs[:, 0] == fs[:, 2])
-    slots = np.flatnonzero(inpl)
-    fk = _sort_rows(f[slots])
+    slots = _plane_face_slots_nb(tets, TET_FACES, ps)
+    fv = _face_rows(tets, slots)
+    fk = _sort_rows(fv)
     reg_s = region[slots // 4].astype(np.int64)
     if len(slots):
         finv0, _ = _row_codes(fk, len(pts))
@@ -611,11 +767,11 @@ def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
         dup = slots[fcnt[finv] > 1]
     else:
         dup = slots
-    tri_in = pts[f[slots]][:, :, :2]
-    sl_in = fs[slots, 0]
+    fv = _face_rows(tets, slots)
+    tri_in = pts[fv][:, :, :2]
+    sl_in = ps[fv[:, 0]]
     # Tets crossing planes.
-    tz = pts[tets, 2]
-    lo, hi = _straddled_range(tz.min(axis=1), tz.max(axis=1), zs, atol)
+    lo, hi = _straddled_range(*_tet_zrange_nb(np.ascontiguousarray(pts[:, 2]), tets), zs, atol)
     n = hi - lo
     tid = np.repeat(np.arange(len(tets)), n)
     sid = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)).astype(np.int64)
@@ -623,7 +779,7 @@ def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
     tri = np.concatenate([tri_in, tri_x]) if len(tri_x) else tri_in
     reg = np.r_[reg_s, region[tet_x].astype(np.int64)]
     sl = np.r_[sl_in, sl_x].astype(np.int64)
-    return tri, reg, sl, f[slots], dup, (lo, hi)
+    return tri, reg, sl, fv, dup, (lo, hi)
 
 
 def _odd_edges(faces: NDArray[np.int64], pts: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -793,24 +949,21 @@ def verify(
     times["P1 geometry"] = time.perf_counter() - t0
     # ---- faces (duplicate tets: two tets on the same side of a shared face, same vertices)
     t1 = time.perf_counter()
-    fall = tets[:, TET_FACES].reshape(-1, 3)
-    fsort = _sort_rows(fall)
     if float(max(n, 1)) ** 3 < 2.0**62:
-        fcode = (fsort[:, 0] * n + fsort[:, 1]) * n + fsort[:, 2]
-    else:
-        fcode, _ = _row_codes(fsort, n)
+        fcode, fpar = _face_codes_nb(tets, TET_FACES, n)
+    else:  # too many points for one int64 code per face
+        fall = tets[:, TET_FACES].reshape(-1, 3)
+        fcode, _ = _row_codes(_sort_rows(fall), n)
+        fpar = _perm_parity(fall).astype(np.int8)
+        del fall
     # sort the face codes once; groups of equal codes are the faces
     order = np.argsort(fcode)
-    sc = fcode[order]
-    flag = np.ones(len(sc), bool)
-    flag[1:] = sc[1:] != sc[:-1]
-    starts = np.flatnonzero(flag)
-    fcnt = np.diff(np.r_[starts, len(sc)])
+    starts, fcnt = _groups_nb(fcode[order], order)[3:1:-1]
+    del fcode
     nf = len(fcnt)
     two = np.flatnonzero(fcnt == 2)
     sa, sb = order[starts[two]], order[starts[two] + 1]           # slots of internal faces
-    par_a = _perm_parity(fall[sa])
-    same_side = par_a == _perm_parity(fall[sb])
+    same_side = fpar[sa] == fpar[sb]
     over = np.flatnonzero(fcnt > 2)
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
@@ -818,8 +971,9 @@ def verify(
     if len(over):
         ga = np.concatenate([starts[g] + np.arange(fcnt[g] - 1) for g in over[:100000]])
         oa, ob = order[ga], order[ga + 1]
-        ss = _perm_parity(fall[oa]) == _perm_parity(fall[ob])
+        ss = fpar[oa] == fpar[ob]
         pa_, pb_ = np.r_[pa_, oa[ss]], np.r_[pb_, ob[ss]]
+    del fpar
     pa_, pb_ = pa_ // 4, pb_ // 4
     same_t = (_sort_rows(tets[pa_]) == _sort_rows(tets[pb_])).all(axis=1)
     dup_t = np.unique(np.r_[pa_[same_t], pb_[same_t]])
@@ -840,7 +994,7 @@ def verify(
                                  _where(pts[tets[np.r_[bad, dup_t]]].mean(axis=1) + centre))
 
     bslots = np.sort(order[starts[fcnt == 1]])
-    bfaces = fall[bslots]
+    bfaces = _face_rows(tets, bslots)
     bowner = bslots // 4
     # duplicate coordinates
     used = np.flatnonzero(np.bincount(tets.ravel(), minlength=n) > 0)
@@ -853,8 +1007,9 @@ def verify(
            "n_faces_in_3_or_more_tets": len(over), "n_same_side_neighbours": int(same_side.sum()),
            "n_duplicate_points": n_dup_pts}
     ok = len(over) == 0 and not same_side.any() and n_dup_pts == 0
-    where = _where(np.r_[pts[fall[order[starts[over]]]].mean(axis=1),
-                         pts[fall[sa[same_side]]].mean(axis=1)] + centre) + dup_pt_where
+    where = _where(np.r_[pts[_face_rows(tets, order[starts[over[:_MAX_WHERE]]])].mean(axis=1),
+                         pts[_face_rows(tets, sa[same_side][:_MAX_WHERE])].mean(axis=1)]
+                   + centre) + dup_pt_where
     msg = ("every face in 1 or 2 tets" if ok else
            f"{len(over)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
            f"side, {n_dup_pts} repeated point coordinates")
@@ -871,7 +1026,7 @@ def verify(
     t1 = time.perf_counter()
 
     # ---- edges and manifoldness
-    p5, p6, surf = _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih_rad, solid,
+    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bslots, dih_rad, solid,
                                    centre,
                                    multi=int((np.bincount(region) > 0).sum()) > 1)
     props["P5"], props["P6"] = p5, p6
@@ -913,9 +1068,8 @@ def verify(
         props["P10"] = _check_volume(vol, region, stack, volume_band)
 
     # ---- P11 no straddling
-    tz = pts[tets, 2]
-    lo, hi = _straddled_range(tz.min(axis=1), tz.max(axis=1), zs, patol) if m else (
-        np.zeros(0, np.int64),) * 2
+    lo, hi = _straddled_range(*_tet_zrange_nb(np.ascontiguousarray(pts[:, 2]), tets), zs,
+                              patol)
     strad = np.flatnonzero(hi > lo)
     fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
     ok = len(strad) == 0
@@ -1135,7 +1289,7 @@ def _edge_codes(faces: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
-def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid,  # noqa: ANN001, ANN202
+def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN001, ANN202
                     centre, *,
                     multi):  # noqa: ANN001
     """P5 and P6 on the whole mesh and, with several regions, per region.
@@ -1150,16 +1304,16 @@ def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid,  # noqa
     """
     n = len(pts)
     ta, tb = sa // 4, sb // 4
-    bfaces = fall[bslots]
+    bfaces = _face_rows(tets, bslots)
     bowner = bslots // 4
     iface = (region[ta] != region[tb]) if multi else np.zeros(len(ta), bool)
+    ifa, ifb = _face_rows(tets, sa[iface]), _face_rows(tets, sb[iface])
     cand = np.zeros(n, bool)
     cand[bfaces.ravel()] = True
-    cand[fall[sa[iface]].ravel()] = True
-    ea, eb = tets[:, TET_EDGES[:, 0]], tets[:, TET_EDGES[:, 1]]
-    slots = np.flatnonzero((cand[ea] & cand[eb]).ravel())
-    ea, eb = ea.ravel()[slots], eb.ravel()[slots]
-    evals, einv, _, _, _ = _uniq(np.minimum(ea, eb) * n + np.maximum(ea, eb))
+    cand[ifa.ravel()] = True
+    slots, ecode = _edge_slots_nb(tets, TET_EDGES, cand, n)
+    evals, einv, _, _, _ = _uniq(ecode)
+    del ecode
     wdih = dih.ravel()[slots]
     sk_all = np.searchsorted(evals, _edge_codes(bfaces, n).ravel())
     two_pi, four_pi = 2.0 * np.pi, 4.0 * np.pi
@@ -1175,7 +1329,7 @@ def _check_manifold(pts, tets, region, fall, sa, sb, bslots, dih, solid,  # noqa
         else:
             rmul = int(region.max()) + 1
             # region surface: true surface faces plus both sides of every interface face
-            sfaces = np.concatenate([bfaces, fall[sa[iface]], fall[sb[iface]]])
+            sfaces = np.concatenate([bfaces, ifa, ifb])
             sowner = np.concatenate([bowner, ta[iface], tb[iface]])
             rs = np.repeat(region[sowner], 3)
             ekey = einv * rmul + region[slots // 6]
@@ -1309,7 +1463,7 @@ def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre,  # noq
                                   for c in range(min(n_comp, _MAX_WHERE))]) + centre)
     p8 = PropertyResult("P8 topology", ok, fig8, msg8, where8)
     # P9: face-components vs vertex sharing
-    shared = np.flatnonzero(_multi_label(tets.ravel(), np.repeat(comp, 4), len(pts)))
+    shared = np.flatnonzero(_multi_label_nb(tets, comp, len(pts)))
     ok9 = len(shared) == 0
     fig9 = {"n_shared_vertices": len(shared), "n_components": n_comp}
     msg9 = ("components share no vertex" if ok9 else
