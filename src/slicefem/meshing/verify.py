@@ -385,6 +385,212 @@ def _tet_hashes_nb(rank, tets, region):  # noqa: ANN001, ANN202
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _corner_sums_nb(tets, w, region, rmul, nk):  # noqa: ANN001, ANN202
+    """Sum of ``w[t, j]`` and count of corners per key ``tets[t, j] * rmul + region[t]``
+    (``region`` ignored when ``rmul == 1``)."""
+    tot = np.zeros(nk)
+    cnt = np.zeros(nk, np.int64)
+    for t in range(tets.shape[0]):
+        r = region[t] if rmul > 1 else 0
+        for j in range(4):
+            key = tets[t, j] * rmul + r
+            tot[key] += w[t, j]
+            cnt[key] += 1
+    return tot, cnt
+
+
+@numba.njit(cache=True, nogil=True)
+def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
+    """The ``k0``-th and ``k1``-th smallest (0-based, ``k0 <= k1``) of non-negative finite
+    floats: a histogram of the top bits of their IEEE patterns (ordered like the values),
+    then a sort of the few values in the buckets between."""
+    bits = x.view(np.int64)
+    shift = 43
+    nb = (np.int64(1) << (63 - shift)) + 1
+    hist = np.zeros(nb, np.int64)
+    for v in bits:
+        hist[v >> shift] += 1
+    acc = 0
+    base = 0
+    b0 = -1
+    b1 = -1
+    for b in range(nb):
+        if b0 < 0 and acc + hist[b] > k0:
+            b0 = b
+            base = acc
+        if acc + hist[b] > k1:
+            b1 = b
+            break
+        acc += hist[b]
+    sel = np.empty(acc + hist[b1] - base, np.float64)
+    j = 0
+    for i in range(len(x)):
+        b = bits[i] >> shift
+        if b0 <= b <= b1:
+            sel[j] = x[i]
+            j += 1
+    sel.sort()
+    return sel[k0 - base], sel[k1 - base]
+
+
+@numba.njit(cache=True, nogil=True)
+def _face_runs_nb(code, order, par):  # noqa: ANN001, ANN202
+    """The faces from the face-slot codes sorted by ``order``: slot pairs of the faces in 2
+    tets with whether they lie on the same side (same permutation parity), the slots of the
+    faces in 1 tet, the (start, length) in ``order`` of faces in 3 or more, and the number
+    of faces."""
+    k = len(order)
+    n2 = n1 = n3 = nf = 0
+    i = 0
+    while i < k:
+        j = i + 1
+        while j < k and code[order[j]] == code[order[i]]:
+            j += 1
+        c = j - i
+        nf += 1
+        if c == 1:
+            n1 += 1
+        elif c == 2:
+            n2 += 1
+        else:
+            n3 += 1
+        i = j
+    sa = np.empty(n2, np.int64)
+    sb = np.empty(n2, np.int64)
+    same = np.empty(n2, np.bool_)
+    one = np.empty(n1, np.int64)
+    ostart = np.empty(n3, np.int64)
+    ocount = np.empty(n3, np.int64)
+    n2 = n1 = n3 = 0
+    i = 0
+    while i < k:
+        j = i + 1
+        while j < k and code[order[j]] == code[order[i]]:
+            j += 1
+        c = j - i
+        if c == 1:
+            one[n1] = order[i]
+            n1 += 1
+        elif c == 2:
+            a, b = order[i], order[i + 1]
+            sa[n2], sb[n2], same[n2] = a, b, par[a] == par[b]
+            n2 += 1
+        else:
+            ostart[n3], ocount[n3] = i, c
+            n3 += 1
+        i = j
+    return sa, sb, same, one, ostart, ocount, nf
+
+
+@numba.njit(cache=True, nogil=True)
+def _point_segment_distance(px, py, ax, ay, bx, by):  # noqa: ANN001, ANN202
+    """Distance of a point to a segment (the formula of GEOS's ``pointToSegment``)."""
+    if ax == bx and ay == by:
+        return math.sqrt((px - ax) ** 2 + (py - ay) ** 2)
+    dx, dy = bx - ax, by - ay
+    len2 = dx * dx + dy * dy
+    r = ((px - ax) * dx + (py - ay) * dy) / len2
+    if r <= 0.0:
+        return math.sqrt((px - ax) ** 2 + (py - ay) ** 2)
+    if r >= 1.0:
+        return math.sqrt((px - bx) ** 2 + (py - by) ** 2)
+    s = ((ay - py) * dx - (ax - px) * dy) / len2
+    return abs(s) * math.sqrt(len2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_segment_distance_nb(q, seg):  # noqa: ANN001, ANN202
+    """Distance of each point ``q (k, 2)`` to the nearest segment ``seg (s, 2, 2)``, exact:
+    the segments are binned in a uniform grid by their bounding boxes, and the rings of
+    cells around each point are searched until the best distance is below the distance to
+    every cell not yet searched."""
+    ns = seg.shape[0]
+    nq = q.shape[0]
+    out = np.full(nq, np.inf)
+    if ns == 0:
+        return out
+    x0 = min(seg[:, 0, 0].min(), seg[:, 1, 0].min())
+    x1 = max(seg[:, 0, 0].max(), seg[:, 1, 0].max())
+    y0 = min(seg[:, 0, 1].min(), seg[:, 1, 1].min())
+    y1 = max(seg[:, 0, 1].max(), seg[:, 1, 1].max())
+    ext = max(x1 - x0, y1 - y0)
+    if not (ext > 0.0) or not math.isfinite(ext):
+        ext = 1.0
+    h = ext / max(1.0, math.sqrt(ns))
+    while True:  # coarsen until the segments' boxes cover few cells
+        nx = int((x1 - x0) / h) + 1
+        ny = int((y1 - y0) / h) + 1
+        tot = 0
+        for i in range(ns):
+            ia = int((min(seg[i, 0, 0], seg[i, 1, 0]) - x0) / h)
+            ib = int((max(seg[i, 0, 0], seg[i, 1, 0]) - x0) / h)
+            ja = int((min(seg[i, 0, 1], seg[i, 1, 1]) - y0) / h)
+            jb = int((max(seg[i, 0, 1], seg[i, 1, 1]) - y0) / h)
+            tot += (min(ib, nx - 1) - ia + 1) * (min(jb, ny - 1) - ja + 1)
+        if tot <= 8 * ns + 64 and nx * ny <= 4 * ns + 64:
+            break
+        h *= 2.0
+    start = np.zeros(nx * ny + 1, np.int64)
+    for p in range(2):
+        if p == 1:
+            for c in range(nx * ny):
+                start[c + 1] += start[c]
+            fill = start[:-1].copy()
+            items = np.empty(start[-1], np.int64)
+        for i in range(ns):
+            ia = int((min(seg[i, 0, 0], seg[i, 1, 0]) - x0) / h)
+            ib = min(int((max(seg[i, 0, 0], seg[i, 1, 0]) - x0) / h), nx - 1)
+            ja = int((min(seg[i, 0, 1], seg[i, 1, 1]) - y0) / h)
+            jb = min(int((max(seg[i, 0, 1], seg[i, 1, 1]) - y0) / h), ny - 1)
+            for ci in range(ia, ib + 1):
+                for cj in range(ja, jb + 1):
+                    c = ci * ny + cj
+                    if p == 0:
+                        start[c + 1] += 1
+                    else:
+                        items[fill[c]] = i
+                        fill[c] += 1
+    for k in range(nq):
+        px, py = q[k, 0], q[k, 1]
+        fx, fy = (px - x0) / h, (py - y0) / h
+        cx = 0 if not fx > 0.0 else min(int(fx), nx - 1)
+        cy = 0 if not fy > 0.0 else min(int(fy), ny - 1)
+        best = np.inf
+        r = 0
+        while True:
+            for ci in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                edge_i = ci == cx - r or ci == cx + r
+                cj = max(cy - r, 0)
+                while cj <= min(cy + r, ny - 1):
+                    if edge_i or cj == cy - r or cj == cy + r:
+                        c = ci * ny + cj
+                        for t in range(start[c], start[c + 1]):
+                            i = items[t]
+                            d = _point_segment_distance(px, py, seg[i, 0, 0], seg[i, 0, 1],
+                                                        seg[i, 1, 0], seg[i, 1, 1])
+                            if d < best:
+                                best = d
+                        cj += 1
+                    else:
+                        cj = cy + r  # skip the ring's inside
+            # every segment not searched yet lies in a cell outside the searched block
+            lb = np.inf
+            if cx - r > 0:
+                lb = min(lb, max(0.0, px - (x0 + (cx - r) * h)))
+            if cx + r < nx - 1:
+                lb = min(lb, max(0.0, x0 + (cx + r + 1) * h - px))
+            if cy - r > 0:
+                lb = min(lb, max(0.0, py - (y0 + (cy - r) * h)))
+            if cy + r < ny - 1:
+                lb = min(lb, max(0.0, y0 + (cy + r + 1) * h - py))
+            if best <= lb or lb == np.inf:
+                break
+            r += 1
+        out[k] = best
+    return out
+
+
 def _face_rows(tets: NDArray[np.int64], slots: NDArray[np.int64]) -> NDArray[np.int64]:
     """Vertex rows ``(k, 3)`` of face slots ``4 t + f`` (``TET_FACES`` orientation)."""
     slots = np.asarray(slots, np.int64)
@@ -595,6 +801,24 @@ def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: AN
     dih = np.arccos(np.clip(cos, -1.0, 1.0))
     solid = dih[:, _VERTEX_EDGES].sum(axis=2) - np.pi
     return sign, det / 6.0, dih, solid
+
+
+def _dihedral_stats(dih: NDArray[np.float64]) -> dict[str, float | None]:
+    """Min, median and max dihedral angle in degrees (``np.median`` of ``np.degrees``,
+    without the (m, 6) degree array or the partition copy: ``np.degrees`` is monotone)."""
+    x = np.ascontiguousarray(dih, np.float64).ravel()
+    if len(x) == 0:
+        return {"min_dihedral_deg": None, "median_dihedral_deg": None, "max_dihedral_deg": None}
+    lo, hi = float(x.min()), float(x.max())
+    k = len(x) // 2
+    if lo >= 0.0 and math.isfinite(hi):
+        a, b = _order_stats_nb(x, k - 1 if len(x) % 2 == 0 else k, k)
+        med = np.degrees(np.array([a, b]))
+        med = float(med.mean()) if len(x) % 2 == 0 else float(med[1])
+    else:  # NaN or negative angles (degenerate input): the plain way
+        med = float(np.median(np.degrees(x)))
+    return {"min_dihedral_deg": float(np.degrees(lo)), "median_dihedral_deg": med,
+            "max_dihedral_deg": float(np.degrees(hi))}
 
 
 # ----------------------------------------------------------------------------- fingerprint
@@ -823,14 +1047,13 @@ def _segments(geom: shapely.Geometry) -> NDArray[np.float64]:
 
 def _dist_points_to_segments(q: NDArray[np.float64], seg: NDArray[np.float64]
                              ) -> NDArray[np.float64]:
-    """Distance of each point to the nearest segment (STRtree nearest)."""
+    """Distance of each point to the nearest segment."""
     if len(q) == 0:
         return np.zeros(0)
     if len(seg) == 0:
         return np.full(len(q), np.inf)
-    tree = shapely.STRtree(shapely.linestrings(seg))
-    _, d = tree.query_nearest(shapely.points(q), return_distance=True, all_matches=False)
-    return np.asarray(d, float)
+    return _nearest_segment_distance_nb(np.ascontiguousarray(q, np.float64),
+                                        np.ascontiguousarray(seg, np.float64))
 
 
 def _hausdorff(seg_a: NDArray[np.float64], seg_b: NDArray[np.float64]) -> tuple[float, NDArray]:
@@ -944,7 +1167,6 @@ def verify(
     else:
         sign, vol, dih_rad, solid = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)),
                                      np.zeros((0, 4)))
-    dih = np.degrees(dih_rad)
     bad = np.flatnonzero(sign <= 0)
     times["P1 geometry"] = time.perf_counter() - t0
     # ---- faces (duplicate tets: two tets on the same side of a shared face, same vertices)
@@ -956,20 +1178,16 @@ def verify(
         fcode, _ = _row_codes(_sort_rows(fall), n)
         fpar = _perm_parity(fall).astype(np.int8)
         del fall
-    # sort the face codes once; groups of equal codes are the faces
+    # sort the face codes once; runs of equal codes are the faces
     order = np.argsort(fcode)
-    starts, fcnt = _groups_nb(fcode[order], order)[3:1:-1]
+    sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(fcode, order, fpar)
     del fcode
-    nf = len(fcnt)
-    two = np.flatnonzero(fcnt == 2)
-    sa, sb = order[starts[two]], order[starts[two] + 1]           # slots of internal faces
-    same_side = fpar[sa] == fpar[sb]
-    over = np.flatnonzero(fcnt > 2)
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
     pa_, pb_ = sa[same_side], sb[same_side]
-    if len(over):
-        ga = np.concatenate([starts[g] + np.arange(fcnt[g] - 1) for g in over[:100000]])
+    if len(ostart):
+        ga = np.concatenate([s + np.arange(c - 1) for s, c in zip(ostart[:100000],
+                                                                 ocount[:100000])])
         oa, ob = order[ga], order[ga + 1]
         ss = fpar[oa] == fpar[ob]
         pa_, pb_ = np.r_[pa_, oa[ss]], np.r_[pb_, ob[ss]]
@@ -979,9 +1197,7 @@ def verify(
     dup_t = np.unique(np.r_[pa_[same_t], pb_[same_t]])
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
            "min_volume": float(vol.min()) if m else None,
-           "min_dihedral_deg": float(dih.min()) if m else None,
-           "median_dihedral_deg": float(np.median(dih)) if m else None,
-           "max_dihedral_deg": float(dih.max()) if m else None}
+           **_dihedral_stats(dih_rad)}
     ok = m > 0 and len(bad) == 0 and len(dup_t) == 0
     if m == 0:
         msg = "the mesh has no tets"
@@ -993,7 +1209,7 @@ def verify(
     props["P1"] = PropertyResult("P1 valid tets", ok, fig, msg,
                                  _where(pts[tets[np.r_[bad, dup_t]]].mean(axis=1) + centre))
 
-    bslots = np.sort(order[starts[fcnt == 1]])
+    bslots = np.sort(bslots)
     bfaces = _face_rows(tets, bslots)
     bowner = bslots // 4
     # duplicate coordinates
@@ -1003,15 +1219,15 @@ def verify(
     same_pt = (pu[po][1:] == pu[po][:-1]).all(axis=1)
     n_dup_pts = int(same_pt.sum())
     dup_pt_where = _where(pu[po][1:][same_pt] + centre) if n_dup_pts else []
-    fig = {"n_faces": nf, "n_internal_faces": len(two), "n_surface_faces": len(bslots),
-           "n_faces_in_3_or_more_tets": len(over), "n_same_side_neighbours": int(same_side.sum()),
+    fig = {"n_faces": nf, "n_internal_faces": len(sa), "n_surface_faces": len(bslots),
+           "n_faces_in_3_or_more_tets": len(ostart), "n_same_side_neighbours": int(same_side.sum()),
            "n_duplicate_points": n_dup_pts}
-    ok = len(over) == 0 and not same_side.any() and n_dup_pts == 0
-    where = _where(np.r_[pts[_face_rows(tets, order[starts[over[:_MAX_WHERE]]])].mean(axis=1),
+    ok = len(ostart) == 0 and not same_side.any() and n_dup_pts == 0
+    where = _where(np.r_[pts[_face_rows(tets, order[ostart[:_MAX_WHERE]])].mean(axis=1),
                          pts[_face_rows(tets, sa[same_side][:_MAX_WHERE])].mean(axis=1)]
                    + centre) + dup_pt_where
     msg = ("every face in 1 or 2 tets" if ok else
-           f"{len(over)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
+           f"{len(ostart)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
            f"side, {n_dup_pts} repeated point coordinates")
     props["P2"] = PropertyResult("P2 conformity", ok, fig, msg, where[:_MAX_WHERE])
     times["P2 faces"] = time.perf_counter() - t1
@@ -1325,7 +1541,7 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
             rmul = 1
             sfaces, sowner = bfaces, bowner
             ekey, sk = einv, sk_all
-            vkey, svk = tets.ravel(), bfaces.ravel()
+            svk = bfaces.ravel()
         else:
             rmul = int(region.max()) + 1
             # region surface: true surface faces plus both sides of every interface face
@@ -1334,7 +1550,6 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
             rs = np.repeat(region[sowner], 3)
             ekey = einv * rmul + region[slots // 6]
             sk = np.searchsorted(evals, _edge_codes(sfaces, n).ravel()) * rmul + rs
-            vkey = tets.ravel() * rmul + np.repeat(region, 4)
             svk = sfaces.ravel() * rmul + rs
         nek, nvk = len(evals) * rmul, n * rmul
         esum = np.bincount(ekey, weights=wdih, minlength=nek)
@@ -1342,8 +1557,8 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
         bcount = np.bincount(sk, minlength=nek)
         bad_e = epresent & ~(((bcount == 0) & (np.abs(esum - two_pi) <= tol))
                              | ((bcount == 2) & (esum < two_pi - tol)))
-        vsum = np.bincount(vkey, weights=solid.ravel(), minlength=nvk)
-        vpresent = np.bincount(vkey, minlength=nvk) > 0
+        vsum, vcnt = _corner_sums_nb(tets, solid, region, rmul, nvk)
+        vpresent = vcnt > 0
         # umbrellas: nodes (surface face, corner) 3 f + c; linked through shared surface edges
         nF = len(sfaces)
         if nF:
