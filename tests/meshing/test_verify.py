@@ -457,3 +457,102 @@ def test_compiled_geometry_kernel_matches_the_array_version(cylinder, monkeypatc
     np.testing.assert_array_equal(got[0], ref[0])
     for a, b in zip(got[1:], ref[1:]):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder):
+    mesh, stack = cylinder
+    # repeat an interior tet (its 4 faces shared): each of its faces is then in 3 tets
+    f = np.sort(mesh.tets[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]], axis=2)
+    _, inv, cnt = np.unique(f.reshape(-1, 3), axis=0, return_inverse=True, return_counts=True)
+    inner = int(np.flatnonzero((cnt[inv.reshape(-1, 4)] == 2).all(axis=1))[0])
+    tets = np.r_[mesh.tets, mesh.tets[[inner]]]
+    rep = verify(TetMesh(mesh.points, tets, np.r_[mesh.region, mesh.region[inner]]), stack)
+    f1, f2 = rep["P1"].figures, rep["P2"].figures
+    assert not rep["P1"].passed and f1["n_duplicate_tets"] == 2 and f1["n_non_positive"] == 0
+    np.testing.assert_allclose(rep["P1"].where[0], mesh.points[mesh.tets[inner]].mean(axis=0),
+                               atol=1e-12)
+    assert not rep["P2"].passed and f2["n_faces_in_3_or_more_tets"] == 4
+    assert f2["n_surface_faces"] == verify(mesh, stack)["P2"].figures["n_surface_faces"]
+
+
+def test_face_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypatch):
+    import sys
+
+    vmod = sys.modules["slicefem.meshing.verify"]
+    mesh, stack = cylinder
+    tets = mesh.tets.copy()
+    tets[7] = tets[7][[1, 0, 2, 3]]     # one failing property, so failures are compared too
+    bad = TetMesh(mesh.points, tets, mesh.region)
+    ref = verify(bad, stack).to_dict()
+    # the path for n**3 >= 2**62: faces coded pairwise (pairs still fit one code here)
+    monkeypatch.setattr(vmod, "_CODE_LIMIT", float(mesh.n_points) ** 3)
+    got = verify(bad, stack).to_dict()
+    ref.pop("time_s"), got.pop("time_s")
+    ref["counts"].pop("times"), got["counts"].pop("times")
+    assert got == ref
+    assert {"P1", "P2"} <= set(got["failed"])
+
+
+def test_nearest_segment_distances_equal_geos(rng):
+    import shapely
+
+    from slicefem.meshing.verify import _dist_points_to_segments
+
+    seg = rng.uniform(-1, 1, (300, 2, 2))
+    seg[:20, 1] = seg[:20, 0]                              # degenerate segments
+    seg[20:40] *= [[1e-6, 1.0]]                            # needles along y
+    seg[40] = [[-50.0, 0.0], [60.0, 0.3]]                  # one long segment
+    q = np.r_[rng.uniform(-1.5, 1.5, (500, 2)), rng.uniform(-80, 80, (50, 2)),
+              seg[:30, 0], 0.5 * (seg[50:80, 0] + seg[50:80, 1])]
+    got = _dist_points_to_segments(q, seg)
+    ref = shapely.distance(shapely.points(q)[:, None], shapely.linestrings(seg)[None, :])
+    np.testing.assert_allclose(got, ref.min(axis=1), rtol=1e-13, atol=1e-15)
+    assert np.isinf(_dist_points_to_segments(q[:3], seg[:0])).all()
+
+
+def test_union_find_components_equal_scipy(rng):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from slicefem.meshing.verify import _n_components
+
+    n = 2000
+    a, b = rng.integers(0, n, 1500), rng.integers(0, n, 1500)
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+    _, ref = connected_components(g, directed=False)
+    np.testing.assert_array_equal(_n_components(n, a, b), ref)
+    assert len(_n_components(0, a[:0], b[:0])) == 0
+
+
+@pytest.mark.parametrize("size", [1, 2, 7, 10_000, 10_001])
+def test_dihedral_median_equals_numpy(rng, size):
+    from slicefem.meshing.verify import _dihedral_stats
+
+    x = rng.uniform(0.0, np.pi, size)
+    x[: size // 3] = x[0]                                  # ties
+    got = _dihedral_stats(x.reshape(-1, 1))
+    deg = np.degrees(x)
+    assert got == {"min_dihedral_deg": float(deg.min()),
+                   "median_dihedral_deg": float(np.median(deg)),
+                   "max_dihedral_deg": float(deg.max())}
+    x[-1] = np.nan                                         # the plain path keeps NaN
+    assert np.isnan(_dihedral_stats(x)["median_dihedral_deg"])
+
+
+def test_fingerprint_is_the_documented_hash(cylinder):
+    import hashlib
+
+    mesh, _ = cylinder
+    pts = mesh.points
+    order = np.lexsort(pts.T[::-1])
+    rank = np.empty(len(pts), np.int64)
+    rank[order] = np.arange(len(pts))
+    t = np.sort(rank[mesh.tets], axis=1).astype(np.uint64)
+    hsh = mesh.region.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    with np.errstate(over="ignore"):
+        for j in range(4):
+            hsh = (hsh ^ t[:, j]) * np.uint64(0xBF58476D1CE4E5B9)
+            hsh ^= hsh >> np.uint64(31)
+    h = hashlib.sha256(pts[order].tobytes())
+    h.update(np.sort(hsh).tobytes())
+    assert mesh_fingerprint(mesh) == h.hexdigest()

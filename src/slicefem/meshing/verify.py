@@ -72,6 +72,8 @@ _EDGE_FACES = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]], dtype=n
 # Local edges of each local face (face f = the three vertices other than f).
 _FACE_EDGES = np.array([[3, 4, 5], [1, 2, 5], [0, 2, 4], [0, 1, 3]], dtype=np.int64)
 _MAX_WHERE = 10
+#: Integer rows are packed into one int64 code while ``n ** k`` stays below this.
+_CODE_LIMIT = 2.0**62
 
 
 # ----------------------------------------------------------------------------- results
@@ -616,7 +618,7 @@ def _row_codes(rows: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDAr
     k = rows.shape[1]
     if rows.shape[0] == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    if float(max(n, 1)) ** k < 2.0**62:
+    if float(max(n, 1)) ** k < _CODE_LIMIT:
         code = rows[:, 0].astype(np.int64)
         for j in range(1, k):
             code = code * n + rows[:, j]
@@ -1171,7 +1173,7 @@ def verify(
     times["P1 geometry"] = time.perf_counter() - t0
     # ---- faces (duplicate tets: two tets on the same side of a shared face, same vertices)
     t1 = time.perf_counter()
-    if float(max(n, 1)) ** 3 < 2.0**62:
+    if float(max(n, 1)) ** 3 < _CODE_LIMIT:
         fcode, fpar = _face_codes_nb(tets, TET_FACES, n)
     else:  # too many points for one int64 code per face
         fall = tets[:, TET_FACES].reshape(-1, 3)
