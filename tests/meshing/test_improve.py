@@ -331,3 +331,79 @@ def test_select_voids_make_a_hollow_cavity():
     # Dropping the label instead fills it with dentin.
     filled = select(stack, labels=["dentin"])
     assert filled.areas()[0, 0] == pytest.approx(stack.areas()[0].sum(), rel=1e-12)
+
+
+# ---------------------------------------------------------------------------- selection from the CLI
+def _sel_stack(tmp_path):
+    from slicefem.io import write_contours
+
+    _, stack = extruded(z=(0.0, 0.1, 0.2, 0.3), scale=(1, 1, 1, 1), n_outer=32, n_inner=16)
+    write_contours(stack, tmp_path / "c.json")
+    return stack
+
+
+def test_cli_voids_and_z_range_give_the_selected_hollow_part(tmp_path):
+    pytest.importorskip("CGAL")
+    from slicefem.cli import main
+    from slicefem.io.mesh import read_mesh
+
+    stack = _sel_stack(tmp_path)
+    rc = main(["reconstruct", str(tmp_path / "c.json"), "-o", str(tmp_path / "m.vtu"),
+               "--voids", "pulp", "--z-range", "0.05,0.35", "--no-progress"])
+    assert rc == 0
+    mesh = read_mesh(tmp_path / "m.vtu")
+    from slicefem.meshing.select import select
+
+    want = select(stack, voids=["pulp"], z_range=(0.05, 0.35))
+    assert set(mesh.region_names.values()) == {"dentin"}
+    assert mesh.points[:, 2].min() == pytest.approx(0.1) and mesh.points[:, 2].max() == pytest.approx(0.3)
+    assert verify(mesh, want).passed
+    # Hollow: the volume is the annulus' (polygon areas times the height), not the disc's.
+    a = want.areas()[:, 0]
+    assert mesh.volumes.sum() == pytest.approx(a.mean() * 0.2, rel=1e-9)
+    assert a[0] < stack.areas()[0].sum() * 0.9
+
+
+def test_cli_merge_and_box(tmp_path):
+    pytest.importorskip("CGAL")
+    from slicefem.cli import main
+    from slicefem.io.mesh import read_mesh
+
+    stack = _sel_stack(tmp_path)
+    rc = main(["reconstruct", str(tmp_path / "c.json"), "-o", str(tmp_path / "m.vtu"),
+               "--merge", "dentin=tooth,pulp=tooth", "--box=0.123,-2,0.05,2,2,0.35", "--no-progress"])
+    assert rc == 0
+    mesh = read_mesh(tmp_path / "m.vtu")
+    from slicefem.meshing.select import select
+
+    want = select(stack, merge={"dentin": "tooth", "pulp": "tooth"}, box=(0.123, -2, 0.05, 2, 2, 0.35))
+    assert set(mesh.region_names.values()) == {"tooth"}
+    assert mesh.points[:, 0].min() == pytest.approx(0.123, abs=1e-3)  # closed by a cap at the box side
+    assert verify(mesh, want).passed
+
+
+def test_cli_bad_selection_flags_exit_2_without_output(tmp_path, capsys):
+    pytest.importorskip("CGAL")
+    from slicefem.cli import main
+
+    _sel_stack(tmp_path)
+    for flags in (["--z-range", "0.3,0.1"], ["--merge", "dentin"], ["--voids", "enamel"],
+                  ["--box=1,2,3"]):
+        out = tmp_path / "m.vtu"
+        assert main(["reconstruct", str(tmp_path / "c.json"), "-o", str(out), *flags]) == 2, flags
+        assert not out.exists()
+        assert capsys.readouterr().err
+
+
+def test_select_parsers():
+    from slicefem.meshing.select import parse_merge, parse_z_range
+
+    assert parse_z_range("1,2.5") == (1.0, 2.5)
+    assert parse_merge("a=c, b=c") == {"a": "c", "b": "c"}
+    from slicefem._errors import InputError
+
+    for bad in ("1", "a,b", "2,1"):
+        with pytest.raises(InputError):
+            parse_z_range(bad)
+    with pytest.raises(InputError):
+        parse_merge("a=")

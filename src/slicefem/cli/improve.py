@@ -16,12 +16,14 @@ EPILOG = """examples:
   slicefem improve tooth.vtu -o tooth.msh --size "1.0;region:enamel:0.3"
   slicefem improve tooth.vtu -o fine.vtu --contours tooth.json --size "0.8;point:0,0,12:0.2:1"
   slicefem improve tooth.vtu -o coarse.vtu --contours tooth.json --tolerance 0.02
+  slicefem improve crown.vtu -o crown_fe.vtu --contours tooth.json --voids pulp --z-range 4,9
 
 The boundary surface and every material interface keep their points (points may be added
 on them), every face in a slice plane stays in it, so the sections at the slices stay
 exact; with --contours every result is checked (`slicefem check`) and one that fails is
 refused. --tolerance lets the contours move by up to T (they are simplified and
-reconstructed first); the achieved deviation is reported.
+reconstructed first); the achieved deviation is reported. --merge/--voids/--z-range/--box
+select from --contours what the mesh was made of (as for `slicefem reconstruct`).
 Size: BASE, or ';'-separated BASE, point:x,y,z:SIZE[:RADIUS[:GRADING]],
 plane:nx,ny,nz,d:SIZE[...], region:LABEL:SIZE.
 Outputs carry named boundary patches (labels, interfaces a/b, bottom, top) in .vtu, .msh
@@ -31,12 +33,15 @@ check, 2 bad input.
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
+    from slicefem.cli.reconstruct import add_select_args
+
     p.add_argument("mesh", metavar="MESH", help="input tet mesh (.vtu .msh .inp .mesh .xdmf .vtk)")
     p.add_argument("-o", "--output", required=True, metavar="MESH2",
                    help="output mesh; format by extension")
     p.add_argument("--contours", metavar="INPUT",
                    help="the contour stack of the mesh (slice heights and the check)")
     p.add_argument("--labels", help="labels of INPUT to use (as for `slicefem reconstruct`)")
+    add_select_args(p)
     p.add_argument("--min-dihedral", type=float, default=12.0, metavar="D",
                    help="dihedral angle to aim at, degrees (default 12)")
     p.add_argument("--tolerance", type=float, metavar="T",
@@ -61,9 +66,10 @@ def run(args: argparse.Namespace) -> int:
     mesh = read_mesh(Path(args.mesh))
     stack = None
     if args.contours:
+        from slicefem.cli.reconstruct import selected
         from slicefem.io import read_contours
 
-        stack = read_contours(args.contours, labels=args.labels)
+        stack = selected(read_contours(args.contours, labels=args.labels), args)
     if args.tolerance is not None and stack is None:
         raise InputError("--tolerance needs --contours")
     bar = _progress()

@@ -16,6 +16,8 @@ EPILOG = """examples:
   slicefem reconstruct tooth.json -o tooth.msh --labels enamel,dentin --report tooth.json.report
   slicefem reconstruct seg.nii.gz -o seg.vtu --labels dentin=2,pulp=3
   slicefem reconstruct plan.dcm -o organ.inp --labels Liver --tolerance 0.05
+  slicefem reconstruct tooth.json -o crown.vtu --voids pulp --z-range 4,9
+  slicefem reconstruct tooth.json -o part.vtu --merge enamel=crown,dentin=crown --box=-2,-2,3,2,2,8
 
 The mesh carries cell data `region` (1-based label ids, names in the field data and the
 report), `slab` and `layer`. The mesh is verified (P1-P12, see `slicefem check --help`)
@@ -33,6 +35,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="output mesh (.vtu .msh .inp .mesh .xdmf .vtk; .stl/.ply = surface)")
     p.add_argument("--labels", help="labels to keep, in region-id order (a,b) or, for label "
                    "volumes, name=value pairs")
+    add_select_args(p)
     p.add_argument("--tolerance", type=float, metavar="T",
                    help="simplify contours within distance T (speed against exactness)")
     p.add_argument("--size", type=float, metavar="H",
@@ -45,6 +48,31 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def add_select_args(p: argparse.ArgumentParser) -> None:
+    """``--merge``, ``--voids``, ``--z-range``, ``--box``: the part of the stack a scene needs
+    (:func:`slicefem.meshing.select.select`, applied after ``--labels``)."""
+    p.add_argument("--merge", metavar="OLD=NEW,...",
+                   help="rename labels; labels renamed to one name become one material")
+    p.add_argument("--voids", metavar="LABEL,...",
+                   help="labels whose regions become empty cavities (e.g. pulp)")
+    p.add_argument("--z-range", metavar="ZMIN,ZMAX", help="keep the slices with ZMIN <= z <= ZMAX")
+    p.add_argument("--box", metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help="keep what lies in this box, closed with caps at its sides")
+
+
+def selected(stack, args: argparse.Namespace):  # noqa: ANN001, ANN201
+    """``stack`` reduced by the :func:`add_select_args` flags (itself when none is given)."""
+    from slicefem.meshing.select import parse_box, parse_merge, parse_z_range, select
+
+    merge = parse_merge(args.merge) if getattr(args, "merge", None) else None
+    voids = [v.strip() for v in args.voids.split(",")] if getattr(args, "voids", None) else None
+    z_range = parse_z_range(args.z_range) if getattr(args, "z_range", None) else None
+    box = parse_box(args.box) if getattr(args, "box", None) else None
+    if merge is None and voids is None and z_range is None and box is None:
+        return stack
+    return select(stack, merge=merge, voids=voids, z_range=z_range, box=box)
+
+
 def run(args: argparse.Namespace) -> int:
     from slicefem.io import read_contours, write_mesh
     from slicefem.meshing.reconstruct import reconstruct
@@ -53,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--tolerance must be >= 0; got {args.tolerance}")
     if args.size is not None and not args.size > 0:
         raise InputError(f"--size must be positive; got {args.size}")
-    stack = read_contours(args.input, labels=args.labels)
+    stack = selected(read_contours(args.input, labels=args.labels), args)
     out = Path(args.output)
     progress = not args.no_progress and sys.stderr.isatty()
     failed: VerificationError | None = None

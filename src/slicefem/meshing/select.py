@@ -13,7 +13,8 @@ import shapely
 
 from slicefem._errors import InputError
 
-__all__ = ["clip_to_box", "make_voids", "merge_labels", "parse_box", "select"]
+__all__ = ["clip_to_box", "make_voids", "merge_labels", "parse_box", "parse_merge", "parse_z_range",
+           "select"]
 
 
 def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, str] | None = None,
@@ -94,6 +95,38 @@ def parse_box(text: str) -> tuple[float, ...]:
     if len(vals) != 6:
         raise InputError(f"box must be 6 numbers xmin,ymin,zmin,xmax,ymax,zmax; got {len(vals)}")
     return vals
+
+
+def parse_z_range(text: str) -> tuple[float, float]:
+    """``"zmin,zmax"`` → a tuple of 2 floats with ``zmin <= zmax``.
+
+    Raises
+    ------
+    InputError
+    """
+    try:
+        vals = tuple(float(v) for v in str(text).split(","))
+    except ValueError as err:
+        raise InputError(f"z-range must be 2 numbers zmin,zmax; got {text!r}") from err
+    if len(vals) != 2 or not vals[0] <= vals[1]:
+        raise InputError(f"z-range must be 2 numbers zmin,zmax with zmin <= zmax; got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def parse_merge(text: str) -> dict[str, str]:
+    """``"enamel=crown,dentin=crown"`` → ``{"enamel": "crown", "dentin": "crown"}``.
+
+    Raises
+    ------
+    InputError
+    """
+    out = {}
+    for item in str(text).split(","):
+        old, eq, new = item.partition("=")
+        if not eq or not old.strip() or not new.strip():
+            raise InputError(f"merge must be OLD=NEW pairs separated by commas; got {item!r}")
+        out[old.strip()] = new.strip()
+    return out
 
 
 def clip_to_box(stack, box: Sequence[float], *, gap: float | None = None):
