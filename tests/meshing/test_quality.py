@@ -136,3 +136,20 @@ def test_dihedrals_agree_with_projection(rng):
     ref = np.array([_dihedrals_by_projection(x) for x in p])
     np.testing.assert_allclose(q["min_dihedral"], ref[:, 0], rtol=1e-9)
     np.testing.assert_allclose(q["max_dihedral"], ref[:, 1], rtol=1e-9)
+
+
+def test_min_dihedral_arrays_agrees_with_tet_quality_arrays():
+    from slicefem.meshing.quality import min_dihedral_arrays, tet_quality_arrays
+
+    rng = np.random.default_rng(3)
+    pts = rng.random((60, 3))
+    tets = np.array([rng.choice(60, 4, replace=False) for _ in range(500)])
+    tets[:3, 1] = tets[:3, 0]  # degenerate: a repeated vertex
+    pts[tets[3, 3]] = pts[tets[3, :3]].mean(axis=0)  # flat: the 4th vertex in the face
+    d, v = min_dihedral_arrays(pts, tets)
+    q = tet_quality_arrays(pts, tets)
+    np.testing.assert_allclose(v, q["volume"], atol=1e-15)
+    np.testing.assert_allclose(d, q["min_dihedral"], atol=1e-6)  # both orientations
+    assert (d[:3] == 0).all() and d[3] < 1e-6
+    reg = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
+    assert min_dihedral_arrays(reg, np.array([[0, 1, 2, 3]]))[0][0] == pytest.approx(70.528779, abs=1e-6)

@@ -41,7 +41,8 @@ from scipy.sparse.csgraph import connected_components
 
 from slicefem._errors import InputError, MeshingError
 from slicefem.mesh import TET_FACES, TetMesh, tet_volumes
-from slicefem.meshing.quality import quality_summary, tet_quality, tet_quality_arrays
+from slicefem.meshing.quality import (min_dihedral_arrays, quality_summary, tet_quality,
+                                      tet_quality_arrays)
 from slicefem.meshing.sizing import SizeField, parse_size
 
 __all__ = [
@@ -153,7 +154,11 @@ class _Faces:
 def _unique_faces(tets: NDArray[np.int64]) -> _Faces:
     allf = tets[:, TET_FACES].reshape(-1, 3)
     key = np.sort(allf, axis=1)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    if len(key) and int(key.max()) < 1 << 21:  # one int64 per face: a 1-D sort
+        key = (key[:, 0] << 42) | (key[:, 1] << 21) | key[:, 2]
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    else:
+        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     order = np.argsort(inv, kind="stable")
     starts = np.r_[0, np.flatnonzero(np.diff(inv[order])) + 1]
@@ -813,7 +818,7 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
                 continue
             inc = np.isin(vv_s, vs)
             tv, tt = vv_s[inc], vt_s[inc]
-            q_old = tet_quality_arrays(pts, tets[tt])["min_dihedral"]
+            q_old = min_dihedral_arrays(pts, tets[tt])[0]
             worst_old = np.full(n, np.inf)
             np.minimum.at(worst_old, tv, q_old)
             # Candidates: mean of the ideal apex positions over the star, and the centroid
@@ -840,10 +845,9 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
             for alpha in (1.0, 0.5, 0.25):
                 trial = pts.copy()
                 trial[vs] = pts[vs] + alpha * (cand_a - pts[vs])
-                q_new = tet_quality_arrays(trial, tets[tt])
-                ok_t = q_new["volume"] > 0
+                d_new, v_new = min_dihedral_arrays(trial, tets[tt])
                 worst_new = np.full(n, np.inf)
-                np.minimum.at(worst_new, tv, np.where(ok_t, q_new["min_dihedral"], -1.0))
+                np.minimum.at(worst_new, tv, np.where(v_new > 0, d_new, -1.0))
                 better = worst_new[vs] > best_q + 1e-9
                 best_pos[better] = trial[vs][better]
                 best_q[better] = worst_new[vs][better]
