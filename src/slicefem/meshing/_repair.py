@@ -294,9 +294,10 @@ class VertexStars:
         """
         comp = self.components(sel)
         idx = np.flatnonzero(sel)
-        cmax = int(comp.max()) + 1
-        pair = np.unique(self.vert[idx] * cmax + comp[idx]) // cmax
-        return comp, idx, np.flatnonzero(np.bincount(pair, minlength=self.n) > 1)
+        # links join incidences of one vertex only, and a component's label is its
+        # smallest member: count the roots per vertex
+        roots = idx[comp[idx] == idx]
+        return comp, idx, np.flatnonzero(np.bincount(self.vert[roots], minlength=self.n) > 1)
 
 
 def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
@@ -388,38 +389,13 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
 
     stats = {"pinched": 0, "fixed": 0, "left": 0}
     for j in range(own_lo.shape[0]):
-        # only whole closed rings of cross edges anchored at this level, renumbered
-        sel_inc = np.flatnonzero((anchor[j] & rings.closed)[rings.edge])
-        N = len(sel_inc)
-        if N == 0:
+        # only whole closed rings of cross edges anchored at this level
+        edge_ok = anchor[j] & rings.closed
+        if not edge_ok.any():
             continue
-        local = np.full(len(rings.parent), -1, np.int64)
-        local[sel_inc] = np.arange(N)
-        parent = rings.parent[sel_inc]
-        edge = rings.edge[sel_inc]
-        succ = local[np.maximum(rings.succ[sel_inc], 0)]
-        has = (rings.succ[sel_inc] >= 0) & (succ >= 0)
-        inc = np.arange(N)
-        node_edge = np.r_[edge, edge]
         for want in (True, False):
-            kl = (lo[parent] > j) == want
-            ku = (up[parent] > j) == want
-            # nodes: incidence i lower = i, upper = N + i
-            s = np.where(has, succ, 0)
-            e1 = has & kl & kl[s]
-            e2 = has & ku & ku[s]
-            e3 = kl & ku
-            r_ = np.r_[inc[e1], N + inc[e2], inc[e3]]
-            c_ = np.r_[s[e1], N + s[e2], N + inc[e3]]
-            comp = _union_find(2 * N, r_, c_, np.ones(2 * N, np.bool_))
-            sel = np.r_[kl, ku]
-            if not sel.any():
-                continue
-            ne, cs = node_edge[sel], comp[sel]
-            cmax = int(cs.max()) + 1
-            pairs = np.unique(ne * cmax + cs) // cmax
-            cnt = np.bincount(pairs, minlength=len(rings.edge_keys))
-            bad = np.flatnonzero(cnt > 1)
+            bad = np.flatnonzero(_mid_link_components(
+                rings.parent, rings.edge, rings.succ, edge_ok, lo, up, j, want) > 1)
             if want:
                 stats["pinched"] += len(bad)
             for e in bad:
@@ -430,6 +406,49 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
                 else:
                     stats["left"] += 1
     return stats
+
+
+@numba.njit(cache=True)
+def _find(parent, x):  # noqa: ANN001, ANN202
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(cache=True)
+def _mid_link_components(inc_parent, inc_edge, succ, edge_ok, lo, up, j, want):  # noqa: ANN001, ANN202
+    """Components of the link of each cross edge's cut vertex (see
+    :func:`repair_midpoints`), per edge (0 where not examined): nodes are the lower
+    (``i``) and upper (``M + i``) pieces of each incidence ``i`` whose piece is kept
+    (``want``) or dropped at level ``j``; ring neighbours of one layer and the two
+    pieces of one parent are linked."""
+    M = len(inc_parent)
+    uf = np.arange(2 * M)
+    kl = np.zeros(M, np.bool_)
+    ku = np.zeros(M, np.bool_)
+    for i in range(M):
+        if edge_ok[inc_edge[i]]:
+            p = inc_parent[i]
+            kl[i] = (lo[p] > j) == want
+            ku[i] = (up[p] > j) == want
+    for i in range(M):
+        if not edge_ok[inc_edge[i]]:
+            continue
+        pairs = ((i, M + i, kl[i] and ku[i]),
+                 (i, succ[i], succ[i] >= 0 and kl[i] and kl[max(succ[i], 0)]),
+                 (M + i, M + succ[i], succ[i] >= 0 and ku[i] and ku[max(succ[i], 0)]))
+        for a, b, ok in pairs:
+            if ok:
+                ra, rb = _find(uf, a), _find(uf, b)
+                if ra != rb:
+                    uf[max(ra, rb)] = min(ra, rb)
+    cnt = np.zeros(len(edge_ok), np.int64)
+    for x in range(2 * M):
+        i = x % M
+        if (kl[i] if x < M else ku[i]) and _find(uf, x) == x:
+            cnt[inc_edge[i]] += 1
+    return cnt
 
 
 def _neighbours(x: int, n: int) -> tuple[int, int, int]:
