@@ -71,19 +71,27 @@ class Rings:
         a, b = np.concatenate(ea), np.concatenate(eb)
         c, d = np.concatenate(ec), np.concatenate(ed)
         n = int(v.max()) + 1 if v.size else 1
+        if n**3 >= 2**63:
+            raise ValueError(f"{n} vertices are too many for int64 ring keys")
+        # successor: the incidence whose "from" face (e, c) is my "to" face (e, d); keys
+        # (e, c) sorted once give the edges in key order too
         edge = a * n + b
-        self.edge_keys, self.edge = np.unique(edge, return_inverse=True)
-        # successor: the incidence whose "from" face (e, c) is my "to" face (e, d)
-        from_key = self.edge * n + c
-        to_key = self.edge * n + d
+        from_key = edge * n + c
+        to_key = edge * n + d
         o = np.argsort(from_key)
-        j = np.searchsorted(from_key[o], to_key)
-        j = np.minimum(j, len(o) - 1)
-        hit = from_key[o[j]] == to_key
-        self.succ = np.where(hit, o[j], -1)
-        closed = np.ones(len(self.edge_keys), bool)
-        np.logical_and.at(closed, self.edge, hit)
-        self.closed = closed
+        fs = from_key[o]
+        es = fs // n
+        first = np.r_[True, es[1:] != es[:-1]] if len(es) else np.zeros(0, bool)
+        self.edge_keys = es[first]
+        self.edge = np.empty(len(o), np.int64)
+        self.edge[o] = np.cumsum(first) - 1
+        q = np.argsort(to_key)
+        j = np.minimum(np.searchsorted(fs, to_key[q]), max(len(o) - 1, 0))
+        hit_q = fs[j] == to_key[q] if len(o) else np.zeros(0, bool)
+        self.succ = np.full(len(o), -1, np.int64)
+        self.succ[q[hit_q]] = o[j[hit_q]]
+        hit = self.succ >= 0
+        self.closed = np.bincount(self.edge[~hit], minlength=len(self.edge_keys)) == 0
         has_pred = np.zeros(len(self.parent), bool)
         has_pred[self.succ[self.succ >= 0]] = True
         self.has_pred = has_pred
@@ -91,10 +99,8 @@ class Rings:
 
     def runs(self, kept: NDArray[np.bool_]) -> NDArray[np.int64]:
         """Number of runs of kept parents around each edge (a ring or an open fan)."""
-        k = kept[self.parent]
-        ks = np.where(self.succ >= 0, kept[self.parent[np.maximum(self.succ, 0)]], False)
-        ends = k & ~ks
-        return np.bincount(self.edge, weights=ends, minlength=len(self.edge_keys)).astype(np.int64)
+        return _run_ends(self.parent, self.succ, self.edge, len(self.edge_keys),
+                         np.ascontiguousarray(kept, np.bool_))
 
     def cycle(self, e: int) -> tuple[list[int], bool]:
         """Parents around edge ``e`` in order, and whether they close a ring."""
@@ -108,6 +114,16 @@ class Rings:
             if i < 0 or i == start or len(out) > 10_000:
                 break
         return out, bool(self.closed[e])
+
+
+@numba.njit(cache=True)
+def _run_ends(parent, succ, edge, n_edges, kept):  # noqa: ANN001, ANN202
+    """Per edge, the kept incidences whose successor is missing or not kept."""
+    out = np.zeros(n_edges, np.int64)
+    for i in range(len(parent)):
+        if kept[parent[i]] and not (succ[i] >= 0 and kept[parent[succ[i]]]):
+            out[edge[i]] += 1
+    return out
 
 
 def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[np.bool_],
@@ -239,7 +255,10 @@ def _union_find(n, a, b, sel):  # noqa: ANN001, ANN202
 
 
 def _face_keys(v: NDArray[np.int64], n: int) -> NDArray[np.int64]:
-    """Keys of the 4 faces of each tet ``(m, 4)``: face ``f`` omits slot ``f``."""
+    """Keys of the 4 faces of each tet ``(m, 4)``: face ``f`` omits slot ``f``
+    (``3 n**3 < 2**63``)."""
+    if 3 * n**3 >= 2**63:
+        raise ValueError(f"{n} vertices are too many for int64 face keys")
     out = np.empty((len(v), 4), np.int64)
     for f in range(4):
         s = np.sort(np.delete(v, f, axis=1), axis=1)
@@ -266,17 +285,22 @@ class VertexStars:
         ok = contour_any[vert]
         self.p, self.s, self.vert = p_idx[ok], s_idx[ok], vert[ok]
         node = np.arange(len(self.p))
+        # an incidence meets the three faces of its parent that contain its vertex; two
+        # incidences are linked when they share such a face and sit at the same one of
+        # its three vertices: one sort of (face key, position of the vertex in the face)
+        vp = v[self.p]
+        rank = (vp < self.vert[:, None]).sum(1)
         rows, keys = [], []
         for f in range(4):
             sel = self.s != f
+            pos = rank[sel] - (vp[sel, f] < self.vert[sel])
             rows.append(node[sel])
-            keys.append(fk[self.p[sel], f])
+            keys.append(fk[self.p[sel], f] * 3 + pos)
         rows = np.concatenate(rows)
         keys = np.concatenate(keys)
-        vk = self.vert[rows]
-        o = np.lexsort((keys, vk))
-        rs, ks, vs = rows[o], keys[o], vk[o]
-        same = (ks[1:] == ks[:-1]) & (vs[1:] == vs[:-1])
+        o = np.argsort(keys)
+        rs, ks = rows[o], keys[o]
+        same = ks[1:] == ks[:-1]
         self.a, self.b = rs[:-1][same], rs[1:][same]
         self.n = n
 
