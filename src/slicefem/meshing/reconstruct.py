@@ -134,20 +134,41 @@ def _slab_points(S: list[SlicePoints], z: NDArray[np.float64], k: int) -> NDArra
     return np.r_[np.c_[a, np.full(len(a), z[k])], np.c_[b, np.full(len(b), z[k + 1])]]
 
 
-def _split_tets(tets: NDArray[np.int64], nA: int, parity: bool = False):  # noqa: ANN202
-    """Sort each tet's vertices (slice-k first, then by id); return (kind, sorted[, odd])."""
-    isB = tets >= nA
-    key = isB * (np.int64(1) << 40) + tets
-    o = np.argsort(key, axis=1)
-    v = np.take_along_axis(tets, o, axis=1)
-    kind = 4 - isB.sum(1)
-    if not parity:
-        return kind, v
-    inv = np.zeros(len(o), np.int64)
-    for a in range(4):
-        for b in range(a + 1, 4):
-            inv += o[:, a] > o[:, b]
-    return kind, v, (inv % 2).astype(bool)
+def _split_tets(tets: NDArray[np.int64], nA: int):  # noqa: ANN202
+    """Sort each tet's vertices (slice-k first, then by id); return (kind, sorted, odd):
+    the number of slice-k vertices, the sorted tet and whether the sort was an odd
+    permutation."""
+    return _split_tets_nb(np.ascontiguousarray(tets, np.int64), nA)
+
+
+@numba.njit(cache=True)
+def _split_tets_nb(tets, nA):  # noqa: ANN001, ANN202
+    m = len(tets)
+    kind = np.empty(m, np.int64)
+    v = tets.copy()
+    odd = np.zeros(m, np.bool_)
+    big = np.int64(1) << 40
+    for i in range(m):
+        inv = 0
+        # insertion sort on (is upper, id), counting swaps
+        for a in range(1, 4):
+            x = v[i, a]
+            kx = x + big * (x >= nA)
+            b = a
+            while b > 0:
+                y = v[i, b - 1]
+                if y + big * (y >= nA) <= kx:
+                    break
+                v[i, b] = y
+                b -= 1
+                inv += 1
+            v[i, b] = x
+        c = 0
+        for a in range(4):
+            c += v[i, a] < nA
+        kind[i] = c
+        odd[i] = inv % 2 == 1
+    return kind, v, odd
 
 
 def _carrier_classes(kind, v, nA, CA: SliceClasses, CB: SliceClasses):  # noqa: ANN001, ANN202
@@ -295,7 +316,8 @@ def reconstruct(
     # --- slabs, with the conformity loop
     t1 = time.perf_counter()
     n_slabs = stack.n_slices - 1
-    slab_tets: list[NDArray[np.int64] | None] = [None] * n_slabs
+    # per slab: (kind, sorted tets, odd) of its Delaunay tets (:func:`_split_tets`)
+    slab_tets: list[tuple | None] = [None] * n_slabs
     dirty = set(range(n_slabs))
     classes: list[SliceClasses | None] = [None] * stack.n_slices
     rounds = 0
@@ -309,7 +331,7 @@ def reconstruct(
         todo = sorted(dirty)
         for k, tets in zip(todo, _delaunay_slabs([_slab_points(S, z, k) for k in todo],
                                                  workers)):
-            slab_tets[k] = tets
+            slab_tets[k] = _split_tets(tets, len(S[k].xy))
             if bar is not None and rounds == 0:
                 bar.update(1)
         tc = time.perf_counter()
@@ -320,11 +342,11 @@ def reconstruct(
             nk = len(S[k].xy)
             faces = []
             if k < n_slabs:
-                kind, v = _split_tets(slab_tets[k], nk)
+                kind, v, _ = slab_tets[k]
                 faces.append(v[kind == 3, :3])
             if k > 0:
                 nA = len(S[k - 1].xy)
-                kind, v = _split_tets(slab_tets[k - 1], nA)
+                kind, v, _ = slab_tets[k - 1]
                 faces.append(v[kind == 1, 1:] - nA)
             C = classify_slice(faces[-1] if k == n_slabs else faces[0], S[k].xy, S[k].edges,
                                S[k].tri, S[k].tri_fill, stack.slices[k], R)
@@ -367,7 +389,8 @@ def reconstruct(
         tc = time.perf_counter()
         nA = len(S[k].xy)
         CA, CB = classes[k], classes[k + 1]
-        kind, v, odd = _split_tets(slab_tets[k], nA, parity=True)
+        kind, v, odd = slab_tets[k]
+        slab_tets[k] = None
         c1, c2 = _carrier_classes(kind, v, nA, CA, CB)
         flat = _flat(_slab_points(S, z, k), v)
         # nested solids U_1 ⊇ U_2 ⊇ ... : carrier table per level, intersected downwards
@@ -634,12 +657,31 @@ def _volumes_nb(p, t):  # noqa: ANN001, ANN202
 
 
 def _flat(p, v):  # noqa: ANN001, ANN202
-    q = p[v]
-    a, b, c = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0], q[:, 3] - q[:, 0]
-    vol6 = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
-    e = np.stack([a, b, c, q[:, 2] - q[:, 1], q[:, 3] - q[:, 1], q[:, 3] - q[:, 2]], 1)
-    lmax = np.sqrt((e * e).sum(-1).max(1))
-    return vol6 < FLAT * lmax**3
+    """Slivers: ``6 |volume| < FLAT * (longest edge)^3`` (numba, one pass)."""
+    return _flat_nb(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(v, np.int64), FLAT)
+
+
+@numba.njit(cache=True)
+def _flat_nb(p, v, flat):  # noqa: ANN001, ANN202
+    out = np.empty(len(v), np.bool_)
+    e = np.empty((6, 3))
+    for i in range(len(v)):
+        q0, q1, q2, q3 = v[i, 0], v[i, 1], v[i, 2], v[i, 3]
+        for c in range(3):
+            e[0, c] = p[q1, c] - p[q0, c]
+            e[1, c] = p[q2, c] - p[q0, c]
+            e[2, c] = p[q3, c] - p[q0, c]
+            e[3, c] = p[q2, c] - p[q1, c]
+            e[4, c] = p[q3, c] - p[q1, c]
+            e[5, c] = p[q3, c] - p[q2, c]
+        vol6 = abs(e[0, 0] * (e[1, 1] * e[2, 2] - e[1, 2] * e[2, 1])
+                   - e[0, 1] * (e[1, 0] * e[2, 2] - e[1, 2] * e[2, 0])
+                   + e[0, 2] * (e[1, 0] * e[2, 1] - e[1, 1] * e[2, 0]))
+        l2 = 0.0
+        for r in range(6):
+            l2 = max(l2, e[r, 0] ** 2 + e[r, 1] ** 2 + e[r, 2] ** 2)
+        out[i] = vol6 < flat * l2 ** 1.5
+    return out
 
 
 #: Below this many slab points in total, the slab triangulations run in-process.
