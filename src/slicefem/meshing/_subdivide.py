@@ -8,6 +8,7 @@ so that neighbours split shared quads identically (Dompierre et al. 1999).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -84,6 +85,23 @@ _TEMPLATE = {
 }
 
 
+def _det_signs() -> NDArray[np.int8]:
+    """Sign of the barycentric determinant of every slot tuple ``(s0, s1, s2, s3)``
+    (code ``((s0 * 8 + s1) * 8 + s2) * 8 + s3``), per kind: ``(4, 4096)``."""
+    codes = np.arange(8**4)
+    slots = np.c_[codes // 512, codes // 64 % 8, codes // 8 % 8, codes % 8]
+    out = np.zeros((4, 8**4), np.int8)
+    for typ, b in _BARY.items():
+        out[typ] = np.sign(np.linalg.det(b[slots])).astype(np.int8)
+    return out
+
+
+_DET_SIGN = _det_signs()
+# templates in output order: kind, layer, is prism, 6 slots (a tet uses the first 4)
+_TEMPLATES = np.array([[typ, layer, int(is_prism), *(slots + [0, 0])[:6]]
+                       for (typ, layer), (is_prism, slots) in _TEMPLATE.items()], np.int64)
+
+
 def pieces(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64],
            lower: NDArray[np.bool_], upper: NDArray[np.bool_],
            parity: NDArray[np.bool_]):  # noqa: ANN201
@@ -107,6 +125,7 @@ def pieces(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64]
     Returns
     -------
     tets : (k, 4) int
+        Grouped by (kind, layer) in the order of ``_TEMPLATE``, then by parent.
     parent : (k,) int
         Index of the parent tet.
     layer : (k,) int8
@@ -115,33 +134,76 @@ def pieces(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64]
     Notes
     -----
     Orientation is decided combinatorially (sign of the barycentric determinant times
-    the parent's orientation), never from rounded coordinates.
+    the parent's orientation), never from rounded coordinates. Prisms are cut as
+    :func:`split_prisms` does (numba, one pass).
     """
-    X = np.c_[v, cut]
-    out_t, out_p, out_l = [], [], []
-    for (typ, layer), (is_prism, slots) in _TEMPLATE.items():
-        keep = lower if layer == 0 else upper
-        i = np.flatnonzero((kind == typ) & keep)
-        if len(i) == 0:
-            continue
-        sl = np.broadcast_to(np.array(slots), (len(i), len(slots)))
-        if is_prism:
-            loc = split_prisms(X[i[:, None], sl])                  # (n, 3, 4) positions
-            st = np.take_along_axis(sl, loc.reshape(len(i), -1), axis=1).reshape(-1, 4)
-            par = np.repeat(i, 3)
-        else:
-            st = sl.copy()
-            par = i
-        # sign of the barycentric determinant, computed once per distinct slot tuple
-        code = ((st[:, 0] * 8 + st[:, 1]) * 8 + st[:, 2]) * 8 + st[:, 3]
-        uc, inv = np.unique(code, return_inverse=True)
-        us = np.c_[uc // 512, uc // 64 % 8, uc // 8 % 8, uc % 8]
-        det = np.linalg.det(_BARY[typ][us])[inv.reshape(-1)]
-        flip = (det < 0) ^ parity[par]
-        st[flip] = st[flip][:, [1, 0, 2, 3]]
-        out_t.append(np.take_along_axis(X[par], st, axis=1))
-        out_p.append(par)
-        out_l.append(np.full(len(par), layer, np.int8))
-    if not out_t:
-        return np.empty((0, 4), np.int64), np.empty(0, np.int64), np.empty(0, np.int8)
-    return np.concatenate(out_t), np.concatenate(out_p), np.concatenate(out_l)
+    X = np.ascontiguousarray(np.c_[v, cut], np.int64)
+    return _pieces_nb(np.ascontiguousarray(kind, np.int64), X,
+                      np.ascontiguousarray(lower, np.bool_), np.ascontiguousarray(upper, np.bool_),
+                      np.ascontiguousarray(parity, np.bool_), _TEMPLATES, _DET_SIGN)
+
+
+@numba.njit(cache=True)
+def _pieces_nb(kind, X, lower, upper, parity, templates, det_sign):  # noqa: ANN001, ANN202, C901
+    m = len(kind)
+    total = 0
+    for t in range(len(templates)):
+        typ, layer, prism = templates[t, 0], templates[t, 1], templates[t, 2]
+        for i in range(m):
+            if kind[i] == typ and (upper[i] if layer else lower[i]):
+                total += 3 if prism else 1
+    tets = np.empty((total, 4), np.int64)
+    parent = np.empty(total, np.int64)
+    lay = np.empty(total, np.int8)
+    st = np.empty((3, 4), np.int64)
+    A = np.empty(3, np.int64)
+    B = np.empty(3, np.int64)
+    k = 0
+    for t in range(len(templates)):
+        typ, layer, prism = templates[t, 0], templates[t, 1], templates[t, 2]
+        sl = templates[t, 3:9]
+        for i in range(m):
+            if kind[i] != typ or not (upper[i] if layer else lower[i]):
+                continue
+            if prism:
+                # split_prisms: smallest id to A0 (mirror when it is on B), quad
+                # diagonals from the smallest id
+                j = 0
+                for q in range(1, 6):
+                    if X[i, sl[q]] < X[i, sl[j]]:
+                        j = q
+                r = j % 3
+                for q in range(3):
+                    a_, b_ = (q + r) % 3, 3 + (q + r) % 3
+                    if j >= 3:
+                        a_, b_ = b_, a_
+                    A[q], B[q] = a_, b_
+                a0, a1, a2, b0, b1, b2 = A[0], A[1], A[2], B[0], B[1], B[2]
+                best, kk = X[i, sl[a1]], 0
+                for q, pos in enumerate((a2, b1, b2)):
+                    if X[i, sl[pos]] < best:
+                        best, kk = X[i, sl[pos]], q + 1
+                diag = kk == 0 or kk == 3
+                st[0, 0], st[0, 1], st[0, 2], st[0, 3] = a0, b0, b1, b2
+                if diag:
+                    st[1, 0], st[1, 1], st[1, 2], st[1, 3] = a0, a1, a2, b2
+                    st[2, 0], st[2, 1], st[2, 2], st[2, 3] = a0, a1, b2, b1
+                else:
+                    st[1, 0], st[1, 1], st[1, 2], st[1, 3] = a0, a1, a2, b1
+                    st[2, 0], st[2, 1], st[2, 2], st[2, 3] = a0, a2, b2, b1
+                n_out = 3
+            else:
+                for q in range(4):
+                    st[0, q] = q
+                n_out = 1
+            for o in range(n_out):
+                s0, s1, s2, s3 = sl[st[o, 0]], sl[st[o, 1]], sl[st[o, 2]], sl[st[o, 3]]
+                code = ((s0 * 8 + s1) * 8 + s2) * 8 + s3
+                if (det_sign[typ, code] < 0) != parity[i]:
+                    s0, s1 = s1, s0
+                tets[k, 0], tets[k, 1] = X[i, s0], X[i, s1]
+                tets[k, 2], tets[k, 3] = X[i, s2], X[i, s3]
+                parent[k] = i
+                lay[k] = layer
+                k += 1
+    return tets, parent, lay
