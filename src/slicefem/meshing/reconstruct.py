@@ -457,8 +457,9 @@ def reconstruct(
         pts.append(mid)
         point_slice.append(np.full(len(mid), -1, np.int64))
         n_points += len(mid)
-        tets_out.append(sub)
-        region_out.append(reg)
+        # int32 while they wait for the others (the output is int64)
+        tets_out.append(sub.astype(np.int32) if n_points < 2**31 else sub)
+        region_out.append(reg.astype(np.int32))
         slab_out.append(np.full(len(sub), k, np.int32))
         layer_out.append(layer)
         per_slab.append({"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
@@ -476,6 +477,7 @@ def reconstruct(
     region = np.concatenate(region_out).astype(np.int32)
     slab = np.concatenate(slab_out)
     layer = np.concatenate(layer_out).astype(np.int32)
+    del tets_out, region_out, slab_out, layer_out
     if len(tets) == 0:
         raise MeshingError("the reconstruction is empty: no slab joins two slices")
     # drop unused points (frame, exterior Steiner points)
@@ -485,7 +487,8 @@ def reconstruct(
     remap[used_p] = np.arange(int(used_p.sum()))
     if _debug is not None:
         _debug.update(points=points, remap=remap, S=S, classes=classes)
-    mesh = TetMesh(points[used_p], remap[tets], region, stack.region_names,
+    tets = remap[tets]
+    mesh = TetMesh(points[used_p], tets, region, stack.region_names,
                    point_data={"slice": np.concatenate(point_slice)[used_p]},
                    cell_data={"slab": slab, "layer": layer})
     times["subdivide"] = t_sub + time.perf_counter() - ts
