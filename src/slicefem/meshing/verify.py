@@ -318,10 +318,12 @@ def _plane_face_slots_nb(tets, faces, ps):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _tet_zrange_nb(z, tets):  # noqa: ANN001, ANN202
+def _straddled_nb(z, tets, zs, atol):  # noqa: ANN001, ANN202
+    """For each tet, the slice indices ``[lo, hi)`` whose plane passes strictly through it
+    (``searchsorted`` of its z range shrunk by ``atol``)."""
     m = tets.shape[0]
-    lo = np.empty(m)
-    hi = np.empty(m)
+    lo = np.empty(m, np.int64)
+    hi = np.empty(m, np.int64)
     for t in range(m):
         a = z[tets[t, 0]]
         b = a
@@ -329,7 +331,8 @@ def _tet_zrange_nb(z, tets):  # noqa: ANN001, ANN202
             v = z[tets[t, j]]
             a = min(a, v)
             b = max(b, v)
-        lo[t], hi[t] = a, b
+        lo[t] = np.searchsorted(zs, a + atol, side="right")
+        hi[t] = max(np.searchsorted(zs, b - atol, side="left"), lo[t])
     return lo, hi
 
 
@@ -858,13 +861,12 @@ def _point_slice(z: NDArray[np.float64], zs: NDArray[np.float64], atol: float) -
     return np.where(np.abs(z - zs[near]) <= atol, near, -1).astype(np.int64)
 
 
-def _straddled_range(zmin: NDArray[np.float64], zmax: NDArray[np.float64],
-                     zs: NDArray[np.float64], atol: float
-                     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _straddled_range(pts: NDArray[np.float64], tets: NDArray[np.int64], zs: NDArray[np.float64],
+                     atol: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """For each tet, the slice indices ``[lo, hi)`` whose plane passes strictly through it."""
-    lo = np.searchsorted(zs, zmin + atol, side="right")
-    hi = np.searchsorted(zs, zmax - atol, side="left")
-    return lo, np.maximum(hi, lo)
+    return _straddled_nb(np.ascontiguousarray(pts[:, 2], np.float64),
+                         np.ascontiguousarray(tets, np.int64),
+                         np.ascontiguousarray(zs, np.float64), float(atol))
 
 
 def _crossing_triangles(pts: NDArray[np.float64], tets: NDArray[np.int64],
@@ -997,7 +999,7 @@ def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
     tri_in = pts[fv][:, :, :2]
     sl_in = ps[fv[:, 0]]
     # Tets crossing planes.
-    lo, hi = _straddled_range(*_tet_zrange_nb(np.ascontiguousarray(pts[:, 2]), tets), zs, atol)
+    lo, hi = _straddled_range(pts, tets, zs, atol)
     n = hi - lo
     tid = np.repeat(np.arange(len(tets)), n)
     sid = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)).astype(np.int64)
@@ -1286,8 +1288,7 @@ def verify(
         props["P10"] = _check_volume(vol, region, stack, volume_band)
 
     # ---- P11 no straddling
-    lo, hi = _straddled_range(*_tet_zrange_nb(np.ascontiguousarray(pts[:, 2]), tets), zs,
-                              patol)
+    lo, hi = _straddled_range(pts, tets, zs, patol)
     strad = np.flatnonzero(hi > lo)
     fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
     ok = len(strad) == 0
@@ -1566,7 +1567,8 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
         if nF:
             o = np.argsort(sk)
             # link the two faces of each manifold surface edge (none across a singular edge)
-            same = (sk[o][1:] == sk[o][:-1]) & (bcount[sk[o][1:]] == 2)
+            sko = sk[o]
+            same = (sko[1:] == sko[:-1]) & (bcount[sko[1:]] == 2)
             e1, e2 = o[:-1][same], o[1:][same]             # consecutive face-edge slots
             f1, c1 = e1 // 3, e1 % 3
             f2, c2 = e2 // 3, e2 % 3
