@@ -270,12 +270,13 @@ def _groups_nb(sc, order):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _components_nb(n, a, b):  # noqa: ANN001, ANN202
-    """Connected components (union-find) of ``n`` nodes linked by ``a[i]–b[i]``, numbered
-    0, 1, … in the order of their smallest node (as scipy's ``connected_components``)."""
+def _components_nb(n, a, b, shift):  # noqa: ANN001, ANN202
+    """Connected components (union-find) of ``n`` nodes linked by ``a[i] >> shift`` –
+    ``b[i] >> shift``, numbered 0, 1, … in the order of their smallest node (as scipy's
+    ``connected_components``)."""
     parent = np.arange(n)
     for i in range(len(a)):
-        x, y = a[i], b[i]
+        x, y = a[i] >> shift, b[i] >> shift
         while parent[x] != x:
             parent[x] = parent[parent[x]]
             x = parent[x]
@@ -596,6 +597,24 @@ def _nearest_segment_distance_nb(q, seg):  # noqa: ANN001, ANN202
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _differ_nb(sa, sb, label, shift):  # noqa: ANN001, ANN202
+    """``label[sa >> shift] != label[sb >> shift]`` in one pass."""
+    out = np.empty(len(sa), np.bool_)
+    for i in range(len(sa)):
+        out[i] = label[sa[i] >> shift] != label[sb[i] >> shift]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _keyed_nb(key, mul, slots, div, label):  # noqa: ANN001, ANN202
+    """``key * mul + label[slots // div]`` in one pass."""
+    out = np.empty(len(key), np.int64)
+    for i in range(len(key)):
+        out[i] = key[i] * mul + label[slots[i] // div]
+    return out
+
+
 def _face_rows(tets: NDArray[np.int64], slots: NDArray[np.int64]) -> NDArray[np.int64]:
     """Vertex rows ``(k, 3)`` of face slots ``4 t + f`` (``TET_FACES`` orientation)."""
     slots = np.asarray(slots, np.int64)
@@ -633,10 +652,12 @@ def _row_codes(rows: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDAr
     return inv, cnt
 
 
-def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Connected-component label of each node of the graph with links ``a[i]–b[i]``."""
+def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64], shift: int = 0
+                  ) -> NDArray[np.int64]:
+    """Connected-component label of each node of the graph with links ``a[i]–b[i]`` (node
+    ids ``a >> shift``: ``shift=2`` links the tets of face slots ``4 t + f``)."""
     return _components_nb(int(n_nodes), np.ascontiguousarray(a, np.int64),
-                          np.ascontiguousarray(b, np.int64))
+                          np.ascontiguousarray(b, np.int64), int(shift))
 
 
 def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
@@ -1522,10 +1543,9 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
     surface faces) and solid angle sum < 4π.
     """
     n = len(pts)
-    ta, tb = sa // 4, sb // 4
     bfaces = _face_rows(tets, bslots)
     bowner = bslots // 4
-    iface = (region[ta] != region[tb]) if multi else np.zeros(len(ta), bool)
+    iface = _differ_nb(sa, sb, region, 2) if multi else np.zeros(len(sa), bool)
     ifa, ifb = _face_rows(tets, sa[iface]), _face_rows(tets, sb[iface])
     cand = np.zeros(n, bool)
     cand[bfaces.ravel()] = True
@@ -1549,9 +1569,9 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
             rmul = int(region.max()) + 1
             # region surface: true surface faces plus both sides of every interface face
             sfaces = np.concatenate([bfaces, ifa, ifb])
-            sowner = np.concatenate([bowner, ta[iface], tb[iface]])
+            sowner = np.concatenate([bowner, sa[iface] // 4, sb[iface] // 4])
             rs = np.repeat(region[sowner], 3)
-            ekey = einv * rmul + region[slots // 6]
+            ekey = _keyed_nb(einv, rmul, slots, 6, region)
             sk = np.searchsorted(evals, _edge_codes(sfaces, n).ravel()) * rmul + rs
             svk = sfaces.ravel() * rmul + rs
         nek, nvk = len(evals) * rmul, n * rmul
@@ -1625,8 +1645,7 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
 def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre,  # noqa: ANN001, ANN202
                     exp_comp, exp_genus):  # noqa: ANN001
     m = len(tets)
-    ta, tb = sa // 4, sb // 4
-    comp = _n_components(m, ta, tb)
+    comp = _n_components(m, sa, sb, shift=2)
     n_comp = int(comp.max(initial=-1)) + 1
     # surface shells: faces connected through shared surface edges
     gs = surf["sedge"]
