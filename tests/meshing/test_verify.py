@@ -475,22 +475,35 @@ def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder):
     assert f2["n_surface_faces"] == verify(mesh, stack)["P2"].figures["n_surface_faces"]
 
 
-def test_face_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypatch):
+def test_row_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypatch):
     import sys
 
     vmod = sys.modules["slicefem.meshing.verify"]
     mesh, stack = cylinder
     tets = mesh.tets.copy()
-    tets[7] = tets[7][[1, 0, 2, 3]]     # one failing property, so failures are compared too
+    tets[7] = tets[7][[1, 0, 2, 3]]     # failing properties, so failures are compared too
     bad = TetMesh(mesh.points, tets, mesh.region)
     ref = verify(bad, stack).to_dict()
-    # the path for n**3 >= 2**62: faces coded pairwise (pairs still fit one code here)
+    # the path for n**3 >= 2**62: triangles coded pairwise (pairs still fit one code here)
     monkeypatch.setattr(vmod, "_CODE_LIMIT", float(mesh.n_points) ** 3)
     got = verify(bad, stack).to_dict()
     ref.pop("time_s"), got.pop("time_s")
     ref["counts"].pop("times"), got["counts"].pop("times")
     assert got == ref
     assert {"P1", "P2"} <= set(got["failed"])
+
+
+def test_face_keys_need_no_cube_of_the_point_count():
+    from slicefem.meshing.verify import TET_FACES, _argsort_by_nb, _face_keys_nb, _face_runs_nb
+
+    # two tets sharing a face, with vertex ids near 2**31: n**3 overflows int64, n**2 not
+    big = 2**31 - 10
+    tets = np.array([[big, big + 1, big + 2, big + 3], [big + 1, big, big + 2, big + 4]])
+    lead, rest, par = _face_keys_nb(tets, TET_FACES, big + 5)
+    order = _argsort_by_nb(lead - big, rest, 5)
+    sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(lead, rest, order, par)
+    assert nf == 7 and len(one) == 6 and len(ostart) == 0
+    assert sorted([sa[0] // 4, sb[0] // 4]) == [0, 1] and not same[0]   # opposite sides
 
 
 def test_nearest_segment_distances_equal_geos(rng):

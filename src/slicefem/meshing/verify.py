@@ -219,11 +219,12 @@ _C_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_codes_nb(tets, faces, n):  # noqa: ANN001, ANN202
-    """Per face slot ``4 t + f``: the code ``(a n + b) n + c`` of its sorted vertices and the
-    parity of the permutation that sorts it (``n**3`` must fit an int64)."""
+def _face_keys_nb(tets, faces, n):  # noqa: ANN001, ANN202
+    """Per face slot ``4 t + f``: its smallest vertex ``a``, the code ``b n + c`` of the
+    other two (sorted), and the parity of the permutation that sorts it."""
     m = tets.shape[0]
-    code = np.empty(4 * m, np.int64)
+    lead = np.empty(4 * m, np.int64)
+    rest = np.empty(4 * m, np.int64)
     par = np.empty(4 * m, np.int8)
     for t in range(m):
         for f in range(4):
@@ -240,9 +241,47 @@ def _face_codes_nb(tets, faces, n):  # noqa: ANN001, ANN202
             if a > b:
                 a, b = b, a
                 p ^= 1
-            code[4 * t + f] = (a * n + b) * n + c
+            lead[4 * t + f] = a
+            rest[4 * t + f] = b * n + c
             par[4 * t + f] = p
-    return code, par
+    return lead, rest, par
+
+
+@numba.njit(cache=True, nogil=True)
+def _argsort_by_nb(lead, rest, n_lead):  # noqa: ANN001, ANN202
+    """Stable argsort by ``(lead, rest)``, ``lead`` in ``[0, n_lead)``: a counting sort on
+    ``lead`` (mesh order keeps it local), then each run sorted by ``rest``."""
+    k = len(lead)
+    start = np.zeros(n_lead + 1, np.int64)
+    for i in range(k):
+        start[lead[i] + 1] += 1
+    for b in range(n_lead):
+        start[b + 1] += start[b]
+    pos = start[:-1].copy()
+    order = np.empty(k, np.int64)
+    sc = np.empty(k, np.int64)
+    for i in range(k):
+        b = lead[i]
+        p = pos[b]
+        order[p] = i
+        sc[p] = rest[i]
+        pos[b] = p + 1
+    for b in range(n_lead):
+        s, e = start[b], start[b + 1]
+        if e - s <= 1:
+            continue
+        if e - s <= 24:  # insertion sort
+            for i in range(s + 1, e):
+                v, c = order[i], sc[i]
+                j = i - 1
+                while j >= s and sc[j] > c:
+                    order[j + 1], sc[j + 1] = order[j], sc[j]
+                    j -= 1
+                order[j + 1], sc[j + 1] = v, c
+        else:
+            o = np.argsort(sc[s:e], kind="mergesort")
+            order[s:e] = order[s:e][o]
+    return order
 
 
 @numba.njit(cache=True, nogil=True)
@@ -441,8 +480,8 @@ def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_runs_nb(code, order, par):  # noqa: ANN001, ANN202
-    """The faces from the face-slot codes sorted by ``order``: slot pairs of the faces in 2
+def _face_runs_nb(lead, rest, order, par):  # noqa: ANN001, ANN202
+    """The faces from the face-slot keys ``(lead, rest)`` sorted by ``order``: slot pairs of the faces in 2
     tets with whether they lie on the same side (same permutation parity), the slots of the
     faces in 1 tet, the (start, length) in ``order`` of faces in 3 or more, and the number
     of faces."""
@@ -451,7 +490,7 @@ def _face_runs_nb(code, order, par):  # noqa: ANN001, ANN202
     i = 0
     while i < k:
         j = i + 1
-        while j < k and code[order[j]] == code[order[i]]:
+        while j < k and lead[order[j]] == lead[order[i]] and rest[order[j]] == rest[order[i]]:
             j += 1
         c = j - i
         nf += 1
@@ -472,7 +511,7 @@ def _face_runs_nb(code, order, par):  # noqa: ANN001, ANN202
     i = 0
     while i < k:
         j = i + 1
-        while j < k and code[order[j]] == code[order[i]]:
+        while j < k and lead[order[j]] == lead[order[i]] and rest[order[j]] == rest[order[i]]:
             j += 1
         c = j - i
         if c == 1:
@@ -679,11 +718,6 @@ def _sort_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:
         lo, hi = np.minimum(cols[i], cols[j]), np.maximum(cols[i], cols[j])
         cols[i], cols[j] = lo, hi
     return np.stack(cols, axis=1)
-
-
-def _perm_parity(f: NDArray[np.int64]) -> NDArray[np.int64]:
-    a, b, c = f[:, 0], f[:, 1], f[:, 2]
-    return ((a > b).astype(np.int64) + (a > c) + (b > c)) % 2
 
 
 # ----------------------------------------------------------------------------- exact sign
@@ -1196,17 +1230,11 @@ def verify(
     times["P1 geometry"] = time.perf_counter() - t0
     # ---- faces (duplicate tets: two tets on the same side of a shared face, same vertices)
     t1 = time.perf_counter()
-    if float(max(n, 1)) ** 3 < _CODE_LIMIT:
-        fcode, fpar = _face_codes_nb(tets, TET_FACES, n)
-    else:  # too many points for one int64 code per face
-        fall = tets[:, TET_FACES].reshape(-1, 3)
-        fcode, _ = _row_codes(_sort_rows(fall), n)
-        fpar = _perm_parity(fall).astype(np.int8)
-        del fall
-    # sort the face codes once; runs of equal codes are the faces
-    order = np.argsort(fcode)
-    sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(fcode, order, fpar)
-    del fcode
+    # faces: the slots sorted by (smallest vertex, other two); runs of equal keys
+    flead, frest, fpar = _face_keys_nb(tets, TET_FACES, max(n, 1))
+    order = _argsort_by_nb(flead, frest, max(n, 1))
+    sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(flead, frest, order, fpar)
+    del flead, frest
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
     pa_, pb_ = sa[same_side], sb[same_side]
