@@ -500,8 +500,8 @@ def test_face_keys_need_no_cube_of_the_point_count():
     big = 2**31 - 10
     tets = np.array([[big, big + 1, big + 2, big + 3], [big + 1, big, big + 2, big + 4]])
     lead, rest, par = _face_keys_nb(tets, TET_FACES, big + 5)
-    order = _argsort_by_nb(lead - big, rest, 5)
-    sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(lead, rest, order, par)
+    order, start, srest = _argsort_by_nb(lead - big, rest, 5)
+    sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(order, start, srest, par)
     assert nf == 7 and len(one) == 6 and len(ostart) == 0
     assert sorted([sa[0] // 4, sb[0] // 4]) == [0, 1] and not same[0]   # opposite sides
 

@@ -250,7 +250,8 @@ def _face_keys_nb(tets, faces, n):  # noqa: ANN001, ANN202
 @numba.njit(cache=True, nogil=True)
 def _argsort_by_nb(lead, rest, n_lead):  # noqa: ANN001, ANN202
     """Stable argsort by ``(lead, rest)``, ``lead`` in ``[0, n_lead)``: a counting sort on
-    ``lead`` (mesh order keeps it local), then each run sorted by ``rest``."""
+    ``lead`` (mesh order keeps it local), then each run sorted by ``rest``. Returns the
+    order, where each ``lead`` value starts in it, and ``rest`` in that order."""
     k = len(lead)
     start = np.zeros(n_lead + 1, np.int64)
     for i in range(k):
@@ -281,7 +282,8 @@ def _argsort_by_nb(lead, rest, n_lead):  # noqa: ANN001, ANN202
         else:
             o = np.argsort(sc[s:e], kind="mergesort")
             order[s:e] = order[s:e][o]
-    return order
+            sc[s:e] = sc[s:e][o]
+    return order, start, sc
 
 
 @numba.njit(cache=True, nogil=True)
@@ -480,51 +482,40 @@ def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_runs_nb(lead, rest, order, par):  # noqa: ANN001, ANN202
-    """The faces from the face-slot keys ``(lead, rest)`` sorted by ``order``: slot pairs of the faces in 2
-    tets with whether they lie on the same side (same permutation parity), the slots of the
-    faces in 1 tet, the (start, length) in ``order`` of faces in 3 or more, and the number
-    of faces."""
-    k = len(order)
-    n2 = n1 = n3 = nf = 0
-    i = 0
-    while i < k:
-        j = i + 1
-        while j < k and lead[order[j]] == lead[order[i]] and rest[order[j]] == rest[order[i]]:
-            j += 1
-        c = j - i
-        nf += 1
-        if c == 1:
-            n1 += 1
-        elif c == 2:
-            n2 += 1
-        else:
-            n3 += 1
-        i = j
-    sa = np.empty(n2, np.int64)
-    sb = np.empty(n2, np.int64)
-    same = np.empty(n2, np.bool_)
-    one = np.empty(n1, np.int64)
-    ostart = np.empty(n3, np.int64)
-    ocount = np.empty(n3, np.int64)
-    n2 = n1 = n3 = 0
-    i = 0
-    while i < k:
-        j = i + 1
-        while j < k and lead[order[j]] == lead[order[i]] and rest[order[j]] == rest[order[i]]:
-            j += 1
-        c = j - i
-        if c == 1:
-            one[n1] = order[i]
-            n1 += 1
-        elif c == 2:
-            a, b = order[i], order[i + 1]
-            sa[n2], sb[n2], same[n2] = a, b, par[a] == par[b]
-            n2 += 1
-        else:
-            ostart[n3], ocount[n3] = i, c
-            n3 += 1
-        i = j
+def _face_runs_nb(order, start, srest, par):  # noqa: ANN001, ANN202
+    """The faces from the face slots sorted by :func:`_argsort_by_nb` (``order``, ``start``,
+    sorted ``srest``): slot pairs of the faces in 2 tets with whether they lie on the same
+    side (same permutation parity), the slots of the faces in 1 tet, the (start, length)
+    in ``order`` of faces in 3 or more, and the number of faces."""
+    counts = np.zeros(4, np.int64)
+    for p in range(2):
+        if p == 1:
+            sa = np.empty(counts[2], np.int64)
+            sb = np.empty(counts[2], np.int64)
+            same = np.empty(counts[2], np.bool_)
+            one = np.empty(counts[1], np.int64)
+            ostart = np.empty(counts[3], np.int64)
+            ocount = np.empty(counts[3], np.int64)
+            nf = counts[1] + counts[2] + counts[3]
+            counts[:] = 0
+        for g in range(len(start) - 1):
+            i, e = start[g], start[g + 1]
+            while i < e:
+                j = i + 1
+                while j < e and srest[j] == srest[i]:
+                    j += 1
+                c = min(j - i, 3)
+                if p == 1:
+                    q = counts[c]
+                    if c == 1:
+                        one[q] = order[i]
+                    elif c == 2:
+                        a, b = order[i], order[i + 1]
+                        sa[q], sb[q], same[q] = a, b, par[a] == par[b]
+                    else:
+                        ostart[q], ocount[q] = i, j - i
+                counts[c] += 1
+                i = j
     return sa, sb, same, one, ostart, ocount, nf
 
 
@@ -1232,9 +1223,10 @@ def verify(
     t1 = time.perf_counter()
     # faces: the slots sorted by (smallest vertex, other two); runs of equal keys
     flead, frest, fpar = _face_keys_nb(tets, TET_FACES, max(n, 1))
-    order = _argsort_by_nb(flead, frest, max(n, 1))
-    sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(flead, frest, order, fpar)
-    del flead, frest
+    order, fstart, frest = _argsort_by_nb(flead, frest, max(n, 1))
+    del flead
+    sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(order, fstart, frest, fpar)
+    del frest
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
     pa_, pb_ = sa[same_side], sb[same_side]
