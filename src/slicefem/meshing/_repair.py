@@ -771,3 +771,236 @@ def repair_region_vertices(stars: VertexStars, level: NDArray[np.int64], own: ND
             level[other] = hi_f[other]
             stats["fixed"] += 1
     return stats
+
+
+# ------------------------------------------------------------------ three layers (§4.3, R4)
+def _runs_cyclic(mask: list[bool]) -> list[int]:
+    """Run id of every selected position of a cyclic sequence (-1 where unselected)."""
+    n = len(mask)
+    out = [-1] * n
+    if not any(mask):
+        return out
+    if all(mask):
+        return [0] * n
+    start = next(i for i in range(n) if mask[i] and not mask[i - 1])
+    rid = -1
+    for k in range(n):
+        i = (start + k) % n
+        if mask[i]:
+            if not mask[i - 1]:
+                rid += 1
+            out[i] = rid
+    return out
+
+
+def _link_components(bot: list[bool], top: list[bool]) -> int:
+    """Components of a set in the link of an interior cut vertex: the ring's pieces below
+    the vertex (``bot``, cyclic) and above it (``top``, cyclic), a piece joined to its
+    ring neighbours on its side and to the piece of the same parent on the other side."""
+    rb, rt = _runs_cyclic(bot), _runs_cyclic(top)
+    nb = max(rb) + 1
+    parent = list(range(nb + max(rt) + 1))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for i in range(len(bot)):
+        if rb[i] >= 0 and rt[i] >= 0:
+            a, b = find(rb[i]), find(nb + rt[i])
+            if a != b:
+                parent[a] = b
+    return len({find(x) for x in range(len(parent))})
+
+
+def _link_excess(bot: list[int], top: list[int], R: int) -> int:
+    """Excess components, over every nested solid and every region and their complements,
+    of the link of an interior cut vertex with piece levels ``bot`` below and ``top``
+    above (0 when the vertex is manifold on the union and on every region surface)."""
+    out = 0
+    tests = [lambda x, t=t: x > t for t in range(R)] + \
+            [lambda x, r=r: x == r for r in range(1, R)]
+    for f in tests:
+        sb, st = [f(x) for x in bot], [f(x) for x in top]
+        for b_, t_ in ((sb, st), ([not x for x in sb], [not x for x in st])):
+            if any(b_) or any(t_):
+                out += _link_components(b_, t_) - 1
+    return out
+
+
+def _cyc_excess(vals: list[int], R: int) -> int:
+    """:func:`_ring_excess` of a closed ring, on a short Python list."""
+    out = 0
+    n = len(vals)
+    tests = [lambda x, t=t: x > t for t in range(R)] + \
+            [lambda x, r=r: x == r for r in range(1, R + 1)]
+    for f in tests:
+        k = [f(x) for x in vals]
+        runs = sum(1 for i in range(n) if k[i] and not k[(i + 1) % n])
+        out += max(runs - 1, 0)
+    return out
+
+
+def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArray[np.int64],
+                 R: int, max_moves: int = 2000) -> NDArray[np.int64] | None:
+    """Levels of the middle pieces when a slab needs three layers (spec §4.3/R4), else None.
+
+    With two layers, the cut vertex of a cross edge ``(a, b)`` sees the lower pieces around
+    ``a`` and the upper pieces around ``b``. Where these hold three or more levels (``a``
+    on the pulp contour of slice k, ``b`` on the outer contour of slice k+1: pulp below,
+    void above, dentin around both), the middle region's surface is pinched at that vertex
+    whatever the free pieces do: its link is an annulus between the pulp cap and the void
+    cap. Cutting the slab at 1/3 and 2/3 instead puts a middle piece of every parent in
+    between; giving the middle pieces of such a ring one level separates the two caps.
+
+    The middle pieces start as copies of the lower ones (the mesh is then the two-layer
+    one with its cut at 2/3, so every other ring stays as repaired). Every closed ring
+    whose two-layer link is non-manifold is then fixed by moves of middle pieces, each
+    within ``[min(lo, up), max(lo, up)]`` (monotone between its lower and upper piece, so
+    never in a blocked level): the whole ring to one level, or one piece to another level,
+    chosen greedily by the excess they leave at the rings and mid faces they touch (ring
+    runs of the middle pieces, the links at 1/3 and at 2/3, the four pieces around each
+    mixed-face edge at both planes).
+
+    Parameters
+    ----------
+    rings : Rings
+        Rings around the cross edges of the parents considered.
+    faces : MidFaces
+        Pairs of those parents sharing a mixed face.
+    lo, up : (m,) int
+        Levels of the lower and upper pieces (after the repairs).
+    R : int
+        Number of nested solids.
+
+    Returns
+    -------
+    (m,) int or None
+        Levels of the middle pieces, or None when two layers are manifold everywhere.
+    """
+    if len(rings.parent) == 0:
+        return None
+    e_of, p_of = rings.edge, rings.parent
+    E = len(rings.edge_keys)
+    a = np.minimum(lo, up)[p_of]
+    b = np.maximum(lo, up)[p_of]
+    vmin = np.full(E, R + 1, np.int64)
+    vmax = np.zeros(E, np.int64)
+    np.minimum.at(vmin, e_of, a)
+    np.maximum.at(vmax, e_of, b)
+    cand = np.flatnonzero(rings.closed & (vmax - vmin >= 2))
+    if len(cand) == 0:
+        return None
+    cycles: dict[int, list[int]] = {}
+
+    def cyc(e: int) -> list[int]:
+        if e not in cycles:
+            cycles[e] = rings.cycle(e)[0]
+        return cycles[e]
+
+    bad = [int(e) for e in cand
+           if _link_excess([int(lo[p]) for p in cyc(int(e))],
+                           [int(up[p]) for p in cyc(int(e))], R) > 0]
+    if not bad:
+        return None
+    mid = lo.astype(np.int64).copy()
+    dmin, dmax = np.minimum(lo, up), np.maximum(lo, up)
+    closed_inc = rings.closed[e_of]
+    o = np.argsort(p_of[closed_inc], kind="stable")
+    pe_p, pe_e = p_of[closed_inc][o], e_of[closed_inc][o]
+    q = faces.quad
+    pq_p = np.r_[q[:, 0], q[:, 3]]
+    pq_q = np.r_[np.arange(len(q)), np.arange(len(q))]
+    oq = np.argsort(pq_p, kind="stable")
+    pq_p, pq_q = pq_p[oq], pq_q[oq]
+
+    def edges_of(ps: list[int]) -> set[int]:
+        out: set[int] = set()
+        for p in ps:
+            i, j = np.searchsorted(pe_p, [p, p + 1])
+            out.update(int(x) for x in pe_e[i:j])
+        return out
+
+    def quads_of(ps: list[int]) -> set[int]:
+        out: set[int] = set()
+        for p in ps:
+            i, j = np.searchsorted(pq_p, [p, p + 1])
+            out.update(int(x) for x in pq_q[i:j])
+        return out
+
+    def edge_cost(e: int) -> int:
+        c = cyc(e)
+        L, M, U = [int(lo[p]) for p in c], [int(mid[p]) for p in c], [int(up[p]) for p in c]
+        return _cyc_excess(M, R) + _link_excess(L, M, R) + _link_excess(M, U, R)
+
+    def quad_cost(i: int) -> int:
+        t, u = int(q[i, 0]), int(q[i, 3])
+        return (_cyc_excess([int(lo[t]), int(mid[t]), int(mid[u]), int(lo[u])], R)
+                + _cyc_excess([int(mid[t]), int(up[t]), int(up[u]), int(mid[u])], R))
+
+    def cost(ps: list[int]) -> int:
+        return sum(edge_cost(e) for e in edges_of(ps)) + sum(quad_cost(i) for i in quads_of(ps))
+
+    # clusters of three-level rings sharing parents (all the rings around one vertex, say)
+    # first take one level together: ring by ring, each ring's constant breaks the next
+    cand_set = {int(e) for e in cand}
+    seen: set[int] = set()
+    for e0 in bad:
+        if e0 in seen:
+            continue
+        cluster, stack_ = [], [e0]
+        seen.add(e0)
+        while stack_:
+            e = stack_.pop()
+            cluster.append(e)
+            for e2 in edges_of(cyc(e)):
+                if e2 in cand_set and e2 not in seen:
+                    seen.add(e2)
+                    stack_.append(e2)
+        ps = sorted({p for e in cluster for p in cyc(e)})
+        old = mid[ps].copy()
+        best = (cost(ps), None)
+        for lev in range(R + 1):
+            mid[ps] = np.clip(lev, dmin[ps], dmax[ps])
+            total = cost(ps)
+            if total < best[0]:
+                best = (total, lev)
+        mid[ps] = old if best[1] is None else np.clip(best[1], dmin[ps], dmax[ps])
+    todo = [e for e in bad if edge_cost(e) > 0]
+    moves = 0
+    while todo and moves < max_moves:
+        e = todo.pop(0)
+        if edge_cost(e) == 0:
+            continue
+        c = cyc(e)
+        old = {p: int(mid[p]) for p in c}
+        base = cost(c)
+        best = (base, None)
+        trials: list[dict[int, int]] = []
+        for lev in range(R + 1):
+            trials.append({p: int(min(max(lev, dmin[p]), dmax[p])) for p in c})
+        for p in c:
+            for lev in range(int(dmin[p]), int(dmax[p]) + 1):
+                if lev != old[p]:
+                    trials.append({p: lev})
+        for tr in trials:
+            for p, lev in tr.items():
+                mid[p] = lev
+            total = cost(c)
+            if total < best[0]:
+                best = (total, tr)
+            for p in tr:
+                mid[p] = old[p]
+        moves += 1
+        if best[1] is None:
+            continue
+        for p, lev in best[1].items():
+            mid[p] = lev
+        for e2 in edges_of(list(best[1])):
+            if e2 not in todo and edge_cost(e2) > 0:
+                todo.append(e2)
+        if edge_cost(e) > 0 and e not in todo:
+            todo.append(e)
+    return mid

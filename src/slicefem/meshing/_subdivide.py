@@ -4,6 +4,11 @@ Every cross edge of a kept tet is split at λ = 1/2. A tet then falls into a low
 (touching slice k) and an upper piece (touching slice k+1); prisms are cut into three
 tets with the diagonal of every quadrilateral drawn from its smallest global vertex id,
 so that neighbours split shared quads identically (Dompierre et al. 1999).
+
+Three layers (:func:`pieces3`): the cross edges are cut at λ = 1/3; every tet of the
+part above has its vertices on the plane λ = 1/3 and on slice k+1, so it is cut again
+at its own mid-height (λ = 2/3) with the same templates, giving a middle and an upper
+piece per parent.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["split_prisms", "pieces", "orient_positive"]
+__all__ = ["cross_edges", "split_prisms", "pieces", "pieces3", "orient_positive"]
 
 
 def split_prisms(pr: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -207,3 +212,78 @@ def _pieces_nb(kind, X, lower, upper, parity, templates, det_sign):  # noqa: ANN
                 lay[k] = layer
                 k += 1
     return tets, parent, lay
+
+
+def cross_edges(kind: NDArray[np.int64], v: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Cross edges ``(lower id, upper id)`` per tet, in the order :func:`pieces` uses for
+    ``cut``: ``(m, 4, 2)``, -1 padded."""
+    m = len(kind)
+    out = np.full((m, 4, 2), -1, np.int64)
+    i = kind == 3
+    out[i, :3, 0] = v[i, :3]
+    out[i, :3, 1] = v[i, 3:4]
+    i = kind == 2
+    r, s, p, q = v[i].T
+    out[i] = np.stack([np.c_[r, p], np.c_[r, q], np.c_[s, p], np.c_[s, q]], axis=1)
+    i = kind == 1
+    out[i, :3, 0] = v[i, 0:1]
+    out[i, :3, 1] = v[i, 1:]
+    return out
+
+
+def pieces3(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64],
+            lower: NDArray[np.bool_], middle: NDArray[np.bool_], upper: NDArray[np.bool_],
+            parity: NDArray[np.bool_], first_cut: int, first_new: int):  # noqa: ANN201
+    """Sub-tets of the kept lower, middle and upper pieces of a three-layer slab.
+
+    Parameters
+    ----------
+    kind, v, parity
+        As for :func:`pieces`.
+    cut : (m, 4) int
+        Cut vertex of each cross edge at λ = 1/3 (ids ``>= first_cut``; every other
+        vertex id is smaller).
+    lower, middle, upper : (m,) bool
+        Which pieces are kept.
+    first_cut : int
+        Smallest id of a λ = 1/3 vertex.
+    first_new : int
+        Id of the first λ = 2/3 vertex to create.
+
+    Returns
+    -------
+    tets : (k, 4) int
+        Positively oriented.
+    parent : (k,) int
+    layer : (k,) int8
+        0 lower, 2 middle, 1 upper.
+    new_edges : (n, 2) int
+        The λ = 2/3 vertices ``first_new + i``: midpoint of edge ``new_edges[i]``
+        (a λ = 1/3 vertex, a slice-(k+1) vertex).
+    """
+    t1, p1, l1 = pieces(kind, v, cut, lower, middle | upper, parity)
+    low = l1 == 0
+    T, par = t1[~low], p1[~low]
+    isA = T >= first_cut
+    key = (~isA) * (np.int64(1) << 40) + T
+    o = np.argsort(key, axis=1)
+    v2 = np.take_along_axis(T, o, axis=1)
+    kind2 = isA.sum(1)
+    inv = np.zeros(len(o), np.int64)
+    for a in range(4):
+        for b in range(a + 1, 4):
+            inv += o[:, a] > o[:, b]
+    odd2 = (inv % 2).astype(bool)
+    cr = cross_edges(kind2, v2)
+    valid = cr[..., 0] >= 0
+    ck = cr[..., 0] * (np.int64(1) << 32) + cr[..., 1]
+    uk, ui = np.unique(ck[valid], return_inverse=True)
+    cut2 = np.full(cr.shape[:2], -1, np.int64)
+    cut2[valid] = first_new + ui
+    t2, p2, l2 = pieces(kind2, v2, cut2, middle[par], upper[par], odd2)
+    new_edges = np.c_[uk >> 32, uk & ((np.int64(1) << 32) - 1)]
+    tets = np.concatenate([t1[low], t2])
+    parent = np.concatenate([p1[low], par[p2]])
+    layer = np.concatenate([np.zeros(int(low.sum()), np.int8),
+                            np.where(l2 == 0, 2, 1).astype(np.int8)])
+    return tets, parent, layer, new_edges

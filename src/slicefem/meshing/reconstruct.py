@@ -51,6 +51,7 @@ from slicefem.meshing._repair import (
     Rings,
     VertexStars,
     _face_keys,
+    middle_layer,
     repair_mid_faces,
     repair_midpoints,
     repair_region_rings,
@@ -60,7 +61,7 @@ from slicefem.meshing._repair import (
 )
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
-from slicefem.meshing._subdivide import pieces
+from slicefem.meshing._subdivide import cross_edges, pieces, pieces3
 
 __all__ = ["Reconstruction", "reconstruct", "simplified"]
 
@@ -78,7 +79,8 @@ class Reconstruction:
     ----------
     mesh : TetMesh
         Positive tets; ``region`` = the stack's label ids; cell data ``slab`` and
-        ``layer`` (0 lower half of its slab, 1 upper half); point data ``slice``
+        ``layer`` (0 lower part of its slab, 1 upper part, 2 middle part of a slab cut
+        in three layers); point data ``slice``
         (slice index, -1 for mid-slab vertices).
     report : dict
         Counts, stage times (s), per-label volumes, tolerance figures.
@@ -260,7 +262,9 @@ def reconstruct(
     size : float, optional
         Interior point spacing; default max(local slab height, median contour edge).
     levels : "auto" or 2
-        Cut levels per slab: two layers (λ = 1/2). ``"auto"`` is the same for now.
+        Cut levels per slab: ``2``, two layers (λ = 1/2) everywhere; ``"auto"``, three
+        layers (λ = 1/3, 2/3) in the slabs where two would leave a cut vertex pinched on
+        a region surface (a cross edge whose lower and upper rings hold three levels).
     progress : bool, default: False
         Show a tqdm bar over slabs (stderr).
     verify : bool, default: True
@@ -419,8 +423,10 @@ def reconstruct(
         level_upper = upper.sum(0)
         tr = time.perf_counter()
         n_touch = _separate_touching(kind, v, nA, level_lower, c1, blocked, touch)
-        rep = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
-                      np.concatenate([CA.vert_cls, CB.vert_cls], axis=1), touch)
+        rep, level_mid = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
+                                 np.concatenate([CA.vert_cls, CB.vert_cls], axis=1), touch,
+                                 three=levels == "auto")
+        rep["layers"] = 2 if level_mid is None else 3
         t_repair += time.perf_counter() - tr
         touch = _touching_vertices(kind, v, nA, level_upper, c2, len(S[k + 1].xy))
         rep["touching_pieces_moved"] = n_touch
@@ -430,7 +436,7 @@ def reconstruct(
         ts = time.perf_counter()
         used = np.flatnonzero(lower | upper)
         # cut vertices: one per cross edge of a kept tet
-        cross = _cross_edges(kind[used], v[used])          # (u, 4, 2), -1 padded
+        cross = cross_edges(kind[used], v[used])          # (u, 4, 2), -1 padded
         valid = cross[..., 0] >= 0
         ck = cross[..., 0] * (np.int64(1) << 32) + cross[..., 1]
         uk, inv = np.unique(ck[valid], return_inverse=True)
@@ -439,8 +445,12 @@ def reconstruct(
         ea, eb = uk >> 32, uk & ((np.int64(1) << 32) - 1)
         pa = np.c_[S[k].xy, np.full(nA, z[k])]
         pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
-        mid = 0.5 * (pa[ea] + pb[eb - nA])
-        mid[:, 2] = 0.5 * (z[k] + z[k + 1])
+        if level_mid is None:
+            mid = 0.5 * (pa[ea] + pb[eb - nA])
+            mid[:, 2] = 0.5 * (z[k] + z[k + 1])
+        else:
+            mid = pa[ea] + (pb[eb - nA] - pa[ea]) / 3.0
+            mid[:, 2] = z[k] + (z[k + 1] - z[k]) / 3.0
         # global ids of slab vertices
         g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
         vg = g[v[used]]
@@ -448,12 +458,23 @@ def reconstruct(
         cut_all[used] = cut
         vg_all = np.zeros((len(kind), 4), np.int64)
         vg_all[used] = vg
-        sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
-        reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
+        if level_mid is None:
+            sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
+            reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
+        else:
+            # three layers (R4): cuts at 1/3, then the part above at its mid-height (2/3)
+            sub, parent, layer, e23 = pieces3(kind, vg_all, cut_all, lower, level_mid > 0,
+                                              upper, odd, n_points, n_points + len(mid))
+            reg = np.choose(layer, [level_lower[parent], level_upper[parent],
+                                    level_mid[parent]])
+            m23 = 0.5 * (mid[e23[:, 0] - n_points] + pb[e23[:, 1] - offsets[k + 1]])
+            m23[:, 2] = z[k] + 2.0 * (z[k + 1] - z[k]) / 3.0
+            mid = np.r_[mid, m23]
         if _debug is not None:
             _debug.setdefault("slabs", []).append(dict(
                 kind=kind, v=g[v], cut=cut_all, c1=c1, c2=c2,
-                level_lower=level_lower, level_upper=level_upper, flat=flat))
+                level_lower=level_lower, level_upper=level_upper, level_mid=level_mid,
+                flat=flat, sub=sub, parent=parent, layer=layer, first_point=n_points))
         pts.append(mid)
         point_slice.append(np.full(len(mid), -1, np.int64))
         n_points += len(mid)
@@ -514,9 +535,12 @@ def reconstruct(
 
 
 def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch=None,  # noqa: ANN001, ANN202
-            rounds=8):
+            rounds=8, three=True):
     """Repairs R1 (fans around contour edges), R2 (rings around cross edges) and R3
-    (pieces at a slice vertex face-connected), on free pieces, until nothing changes.
+    (pieces at a slice vertex face-connected), on free pieces, until nothing changes;
+    then, with ``three``, the levels of the middle pieces where the slab needs three
+    layers (R4, :func:`~slicefem.meshing._repair.middle_layer`), else None. Returns
+    ``(figures, middle levels or None)``.
 
     Only the band of parents touching a contour vertex (of some level) can need a
     repair: elsewhere every piece is fixed. ``vcls`` is the (R, n) vertex class table of
@@ -527,7 +551,7 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
            "vertices_fixed": 0, "vertices_left": 0, "region_rings_fixed": 0,
            "region_rings_left": 0, "region_vertices_fixed": 0, "region_vertices_left": 0}
     if len(band) == 0:
-        return out
+        return out, None
     kb, vb, ob = kind[band], v[band], odd[band]
     lo, up = level_lower[band], level_upper[band]
     c1b, c2b, bb = c1[:, band], c2[:, band], blocked[:, band]
@@ -588,7 +612,12 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
             break
     level_lower[band] = lo
     level_upper[band] = up
-    return out
+    mid = middle_layer(rings, mids, lo, up, c1.shape[0]) if three else None
+    if mid is None:
+        return out, None
+    level_mid = level_lower.copy()
+    level_mid[band] = mid
+    return out, level_mid
 
 
 def _intermediate(level, cls):  # noqa: ANN001, ANN202
@@ -712,22 +741,6 @@ def _tri_key_sorted(t, n):  # noqa: ANN001, ANN202
     from slicefem.meshing._classify import tri_keys
 
     return tri_keys(t, n)
-
-
-def _cross_edges(kind, v):  # noqa: ANN001, ANN202
-    """Cross edges (slice-k id, slice-k+1 id) per tet, in the order :func:`pieces` uses."""
-    m = len(kind)
-    out = np.full((m, 4, 2), -1, np.int64)
-    i = kind == 3
-    out[i, :3, 0] = v[i, :3]
-    out[i, :3, 1] = v[i, 3:4]
-    i = kind == 2
-    r, s, p, q = v[i].T
-    out[i] = np.stack([np.c_[r, p], np.c_[r, q], np.c_[s, p], np.c_[s, q]], axis=1)
-    i = kind == 1
-    out[i, :3, 0] = v[i, 0:1]
-    out[i, :3, 1] = v[i, 1:]
-    return out
 
 
 def _split_edges(sp: SlicePoints, missing: NDArray[np.int64]) -> SlicePoints:
