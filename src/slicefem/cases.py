@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 
 from slicefem.contours import ContourStack
 
-__all__ = ["CASES", "Case", "circle", "pixel_contours", "star_polygon"]
+__all__ = ["CASES", "Case", "circle", "nested_random_stack", "pixel_contours", "star_polygon"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +133,64 @@ def _grid_densified(c: NDArray[np.float64]) -> NDArray[np.float64]:
         else:
             out.append(a + (b - a) * (np.arange(k)[:, None] / k))
     return np.round(np.concatenate(out))
+
+
+def nested_random_stack(seed: int, inner: str = "scaled", n_labels: int = 2, *,
+                        slices: tuple[int, int] = (3, 8), points: tuple[int, int] = (20, 60)
+                        ) -> ContourStack:
+    """A random stack of nested labelled contours (seeded, deterministic).
+
+    Per slice a star-shaped outer contour ``r(θ) = 1 + Σ_{k≤4} a_k cos kθ + b_k sin kθ``
+    whose coefficients drift smoothly from slice to slice (and whose centre drifts a
+    little); inside it, the same contour scaled by 0.4–0.8 about the centre, as a second
+    label ("dentin" outer, "pulp" inner). ``inner="rotated"`` turns the inner copy by up
+    to ±0.3 rad, ``"shifted"`` moves it by up to 0.05; ``n_labels=3`` adds a third,
+    smaller copy ("enamel" ⊃ "dentin" ⊃ "pulp"). Drawn again (same generator) until the
+    contours are valid.
+
+    Parameters
+    ----------
+    seed : int
+    inner : {"scaled", "rotated", "shifted"}
+    n_labels : {2, 3}
+    slices, points : (int, int)
+        Ranges (inclusive) of the number of slices and of points per contour.
+    """
+    if inner not in ("scaled", "rotated", "shifted") or n_labels not in (2, 3):
+        raise ValueError(f"inner must be scaled/rotated/shifted and n_labels 2 or 3; got "
+                         f"{inner!r}, {n_labels!r}")
+    rng = np.random.default_rng(seed)
+    names = ("dentin", "pulp") if n_labels == 2 else ("enamel", "dentin", "pulp")
+    kk = np.arange(1, 5)[:, None]
+    while True:
+        ns = int(rng.integers(slices[0], slices[1] + 1))
+        n = int(rng.integers(points[0], points[1] + 1))
+        a = rng.normal(0, 0.08, 4) + rng.normal(0, 0.03, (ns, 4)).cumsum(0)
+        b = rng.normal(0, 0.08, 4) + rng.normal(0, 0.03, (ns, 4)).cumsum(0)
+        scales = np.sort(rng.uniform(0.4, 0.8, n_labels - 1))[::-1]
+        t = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(0, 2 * np.pi / n)
+        h = rng.uniform(0.1, 0.5)
+        loops = []
+        for k in range(ns):
+            r = 1 + (a[k][:, None] * np.cos(kk * t) + b[k][:, None] * np.sin(kk * t)).sum(0)
+            c = np.array([0.05 * k, 0.0])
+            outer = c + np.c_[r * np.cos(t), r * np.sin(t)]
+            ring = [outer]
+            for sc in scales:
+                q = sc * (outer - c)
+                if inner == "rotated":
+                    th = rng.uniform(-0.3, 0.3)
+                    q = q @ np.array([[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
+                elif inner == "shifted":
+                    q = q + rng.uniform(-0.05, 0.05, 2)
+                ring.append(c + q)
+            loops.append(ring)
+        try:
+            return ContourStack.from_arrays(h * np.arange(ns), loops, [list(names)] * ns,
+                                            label_order=names,
+                                            source=f"case:nested_random:{inner}:{seed}")
+        except ValueError:
+            continue
 
 
 # ----------------------------------------------------------------------------- builders
