@@ -171,7 +171,9 @@ def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[
 
 def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
                  blocked: NDArray[np.bool_], anchor: NDArray[np.bool_] | None = None,
-                 max_rounds: int = 6) -> dict[str, int]:
+                 max_rounds: int = 6,
+                 partner: tuple[NDArray[np.int64], NDArray[np.int8]] | None = None
+                 ) -> dict[str, int]:
     """Repair the rings of one layer in place.
 
     Parameters
@@ -185,6 +187,13 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
         Pieces that must never be added (inter-component, slivers).
     anchor : (R, e) bool, optional
         Edges to look at per level (those at a contour vertex); default all.
+
+    partner : (level, own) of the parents' other pieces, optional (modified)
+        Where a dropped piece would leave its parent's other piece kept alone on a
+        contour carrier (a single kept piece needs an internal carrier, §4.2), that
+        free piece is dropped too. Otherwise the mid-plane repair puts the dropped piece
+        back (the cut vertex below the lone piece is pinched) and the two repairs undo
+        each other round after round.
 
     Returns
     -------
@@ -218,6 +227,10 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
                     level[add] = np.maximum(level[add], j + 1)
                 if drop:
                     level[drop] = np.minimum(level[drop], j)
+                    if partner is not None:
+                        d = np.asarray(drop)
+                        d = d[(partner[0][d] > j) & (partner[1][j, d] == CONTOUR)]
+                        partner[0][d] = j
                 changed = True
                 stats["fixed"] += 1
         stats["left"] = left

@@ -577,8 +577,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
     an_fl, an_fu = anchors(fans_l, "ab"), anchors(fans_u, "ab")
     for rnd in range(rounds):
         before = (lo.copy(), up.copy())
-        stats = [repair_rings(fans_l, lo, c1b, bb, an_fl),
-                 repair_rings(fans_u, up, c2b, bb, an_fu),
+        stats = [repair_rings(fans_l, lo, c1b, bb, an_fl, partner=(up, c2b)),
+                 repair_rings(fans_u, up, c2b, bb, an_fu, partner=(lo, c1b)),
                  repair_rings(rings, lo, c1b, bb, an_rl),
                  repair_rings(rings, up, c2b, bb, an_ru)]
         vstats = [repair_vertices(stars_l, lo, c1b, bb, contour),
