@@ -23,6 +23,8 @@ name                       what it stresses
 ``tooth_coarse``           the same with 12 points per contour (coarse polygons, thin layers)
 ``pixel_mask``             contours traced along pixel edges of a mask: integer coordinates,
                            cocircular points everywhere
+``lattice_mask``           marching-squares contours of a label volume with a non-binary
+                           voxel size (as from a CT): near-degenerate, not exactly degenerate
 ``fine_contours``          2,000-point contours (the quadratic slab case without interior
                            points)
 ``thin_slices``            slices 0.001 × the diameter apart
@@ -303,6 +305,30 @@ def _pixel_mask(size: int = 40, n_slices: int = 5, spacing: float = 3.0) -> Cont
     return ContourStack.from_arrays(_heights(n_slices, spacing), loops, source="case:pixel_mask")
 
 
+def _lattice_mask(seed: int = 4, size: int = 20, n_slices: int = 8,
+                  pixel: float = 0.9570312, spacing: float = 1.5) -> ContourStack:
+    from slicefem.io.volumes import contours_from_labels
+    from slicefem.volume import ImageVolume
+
+    rng = np.random.default_rng(seed)
+    x, y = np.mgrid[0:size, 0:size] + 0.5
+    vol = np.zeros((size, size, n_slices), np.uint8)
+    c = size / 2.0
+    for k in range(n_slices):
+        cx, cy = c + rng.normal(0, 0.7), c + rng.normal(0, 0.7)
+        a, b = 0.3 * size + rng.normal(0, 1), 0.25 * size + rng.normal(0, 1)
+        th = rng.uniform(0, np.pi)
+        u = (x - cx) * np.cos(th) + (y - cy) * np.sin(th)
+        v = -(x - cx) * np.sin(th) + (y - cy) * np.cos(th)
+        vol[..., k] = (u / a) ** 2 + (v / b) ** 2 <= 1
+    # a CT's voxel size and a region of interest far from the origin, as in a crop
+    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
+                      np.array([148 * pixel, 66 * pixel, 0.0]), "label")
+    st = contours_from_labels(img, labels={"tooth": 1})
+    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices],
+                                    source="case:lattice_mask")
+
+
 def _fine_contours(n_points: int = 2000, n_slices: int = 3, spacing: float = 0.3
                    ) -> ContourStack:
     loops = [[circle(1.0 - 0.05 * k, n_points, phase=0.3 * k / n_points)]
@@ -345,6 +371,10 @@ _NOTES = {
                     "sheet (dropping it would lose a section): two components",
     "near_touching": "the gap is 2e-4 of a diameter-2 disc; the towers must stay separate "
                      "(P9) without the gap being closed",
+    "lattice_mask": "marching-squares contours of a label volume whose voxel size (a CT's, "
+                    "0.9570312) is not a binary fraction: the lattice's exact collinearities "
+                    "(diagonal runs above each other in adjacent slices) are broken by "
+                    "rounding into near-degeneracies the exact Delaunay keeps as slivers",
 }
 
 
@@ -369,6 +399,7 @@ CASES: dict[str, Case] = {c.name: c for c in [
          "strongly dissimilar polygons between neighbouring slices", True,
          {"points_per_contour": 12}),
     _case("pixel_mask", _pixel_mask, 1, 0, "staircase contours of a drifting ellipse mask"),
+    _case("lattice_mask", _lattice_mask, 1, 0, ""),
     _case("fine_contours", _fine_contours, 1, 0, "three 2,000-point circles", slow=True),
     _case("thin_slices", _thin_slices, 1, 0, "slices 0.002 apart under a diameter of 2"),
     _case("far_coordinates", _far_coordinates, 1, 0, "a cone shifted to x, -y, z ≈ 1e6"),

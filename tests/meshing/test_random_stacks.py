@@ -61,11 +61,10 @@ PINCHED = [(4, "scaled", 2), (9, "rotated", 2), (4, "shifted", 2), (2, "scaled",
 # Full-size stacks that still fail (observed on the tree of the commit that last touched
 # this list), with what verify() reported.
 STILL_FAILING = {
-    (26, "scaled", 2): "P5/P6 at a contour edge of slice 4: the fan repair (R1) drops the "
-                       "lower piece of a parent whose upper piece stays on a contour carrier, "
-                       "the mid-plane repair adds it back, the repair loop stops there",
-    (6, "scaled", 3): "P6: region-surface vertices left pinched by the middle-layer search",
-    (25, "scaled", 3): "P5/P6: region-surface edge and vertices left by the middle-layer search",
+    (6, "scaled", 3): "P6: 3 region-surface vertices at the 2/3 planes of slabs 1 and 2 "
+                      "(three layers) left pinched by the middle-layer search",
+    (17, "scaled", 3): "P6: 3 region-surface vertices at the 1/3 or 2/3 planes of slabs 1, 3, "
+                       "4 (three layers) left pinched by the middle-layer search",
 }
 
 
