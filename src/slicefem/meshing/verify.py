@@ -1592,7 +1592,8 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
             sowner = np.concatenate([bowner, sa[iface] // 4, sb[iface] // 4])
             rs = np.repeat(region[sowner], 3)
             ekey = _keyed_nb(einv, rmul, slots, 6, region)
-            sk = np.searchsorted(evals, _edge_codes(sfaces, n).ravel()) * rmul + rs
+            sk = np.r_[sk_all, np.searchsorted(evals, _edge_codes(sfaces[len(bfaces):],
+                                                                n).ravel())] * rmul + rs
             svk = sfaces.ravel() * rmul + rs
         nek, nvk = len(evals) * rmul, n * rmul
         esum = np.bincount(ekey, weights=wdih, minlength=nek)
