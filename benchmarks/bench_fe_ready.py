@@ -42,7 +42,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 # ----------------------------------------------------------------------------- inputs
 def build_stacks(quick: bool, names: list[str] | None):
-    """(name, stack, phantom or None, void label id in phantom or None, pixel)."""
+    """(name, stack, phantom or None, void label id in phantom or None, pixel, tolerances).
+
+    ``tolerances``: the deviations (fractions of the median slice spacing) that *ours
+    improved with a tolerance* is run with on that stack (the tooth only: its pulp
+    contours are sampled much finer than the slice spacing)."""
     from slicefem import phantoms
     from slicefem.cases import CASES
     from slicefem.meshing.select import select
@@ -51,12 +55,13 @@ def build_stacks(quick: bool, names: list[str] | None):
     tooth = phantoms.get("tooth")
     st = tooth.stack() if quick else tooth.stack(points_per_contour=192)
     pulp = tooth.labels.index("pulp") + 1
-    out.append(("tooth (enamel+dentin, pulp void)", select(st, voids=["pulp"]), tooth, pulp, 0.1))
+    tols = (0.03, 0.1) if quick else (0.01, 0.03, 0.1, 0.3)
+    out.append(("tooth (enamel+dentin, pulp void)", select(st, voids=["pulp"]), tooth, pulp, 0.1, tols))
     cyl = phantoms.get("cylinder")
-    out.append(("cylinder phantom", cyl.stack(), cyl, None, 0.2))
+    out.append(("cylinder phantom", cyl.stack(), cyl, None, 0.2, ()))
     for case in (["annulus", "y_split"] if quick else ["annulus", "y_split", "cone", "cavity",
                                                         "two_to_two", "pixel_mask"]):
-        out.append((f"case {case}", CASES[case].build(), None, None, 0.02))
+        out.append((f"case {case}", CASES[case].build(), None, None, 0.02, ()))
     if names:
         out = [o for o in out if any(n in o[0] for n in names)]
     return out
@@ -253,7 +258,7 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
     return row
 
 
-def run_stack(title, stack, phantom, void_id, pixel, quick):
+def run_stack(title, stack, phantom, void_id, pixel, quick, tolerances=()):
     from baselines import rasterised_pipeline
 
     from slicefem.meshing.improve import improve
@@ -271,8 +276,24 @@ def run_stack(title, stack, phantom, void_id, pixel, quick):
     row = measure("ours improved", imp, t_raw + t_imp, stack, phantom, void_id, labels)
     row["bound_min_wedge"] = rep.bound.get("min_wedge")
     row["bound_radius_ratio"] = rep.bound.get("radius_ratio")
+    row["bound_min_dihedral"] = rep.bound.get("min_dihedral")
+    row["tolerance"], row["deviation"] = 0.0, 0.0
     row["geometry_kept"] = bool(rep.geometry.get("kept"))
     rows.append(row)
+    h = float(np.median(np.diff(stack.z)))
+    for frac in tolerances:
+        # What a tolerance buys: the contours may move by frac × the slice spacing; the
+        # slice error and verify are measured against the INPUT stack (so they show it).
+        t = time.perf_counter()
+        imp_t, rep_t = improve(raw, stack, tolerance=frac * h)
+        row = measure(f"ours improved, tol {frac:g}·h", imp_t, t_raw + time.perf_counter() - t,
+                      stack, phantom, void_id, labels)
+        row.update(tolerance=frac * h, deviation=rep_t.deviation,
+                   bound_radius_ratio=rep_t.bound.get("radius_ratio"),
+                   bound_min_dihedral=rep_t.bound.get("min_dihedral"),
+                   verify_simplified=bool(rep_t.verification and rep_t.verification["passed"]),
+                   geometry_kept=bool(rep_t.geometry.get("kept")))
+        rows.append(row)
     t = time.perf_counter()
     try:
         mc_tg, _ = rasterised_pipeline(stack, pixel)
@@ -330,6 +351,27 @@ def markdown(rows):
     return "\n".join(lines)
 
 
+def tolerance_table(rows):
+    """Per stack with tolerance rows: deviation allowed / achieved against the quality
+    reached and the bound the kept (simplified) geometry allows."""
+    sel = [r for r in rows if "error" not in r and r.get("tolerance") is not None
+           and any(q.get("stack") == r["stack"] and str(q.get("method", "")).startswith("ours improved, tol")
+                   for q in rows)]
+    if not sel:
+        return ""
+    lines = ["| stack | deviation allowed | achieved | tets | min dih. (°) | 1% dih. (°) | "
+             "min radius ratio | kept geometry allows: radius ratio / min dih. (°) | slice area err vs input |"
+             " verify (simplified input) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sel:
+        lines.append(
+            f"| {r['stack']} | {r['tolerance']:.3g} | {fmt(r['deviation'], '{:.3g}')} | {r['n_tets']} | "
+            f"{r['min_dihedral']:.2f} | {r['p1_dihedral']:.2f} | {r['min_radius_ratio']:.3g} | "
+            f"{fmt(r.get('bound_radius_ratio'), '{:.3g}')} / {fmt(r.get('bound_min_dihedral'), '{:.2f}')} | "
+            f"{fmt(r['slice_area_err'], '{:.1e}')} | {fmt(r.get('verify_simplified', r['verify']))} |")
+    return "\n".join(lines)
+
+
 def plot(rows, path):
     from matplotlib.figure import Figure
 
@@ -369,14 +411,23 @@ def main(argv=None) -> int:
     out_dir = Path(os.environ.get("SLICEFEM_BENCH_OUT", ROOT / "benchmarks" / "results"))
     stem = "fe_ready_quick" if args.quick else "fe_ready"
     rows = []
-    for title, stack, phantom, void_id, pixel in build_stacks(args.quick, args.cases.split(",") if args.cases else None):
+    t_all = time.perf_counter()
+    for title, stack, phantom, void_id, pixel, tols in build_stacks(args.quick, args.cases.split(",") if args.cases else None):
         print(f"# {title}", file=sys.stderr, flush=True)
-        rows += run_stack(title, stack, phantom, void_id, pixel, args.quick)
+        rows += run_stack(title, stack, phantom, void_id, pixel, args.quick, tols)
     md = markdown(rows)
+    tt = tolerance_table(rows)
     text = ("# FE-ready meshes side by side\n\n" + md + "\n\n"
             "Time of *ours improved* includes the reconstruction. Targets (issue 6): min dihedral "
             ">= 10°, 1st percentile >= 25°, slice sections exact (area error and symmetric "
-            "difference ~1e-12), verify passing, void empty.\n")
+            "difference ~1e-12), verify passing, void empty. Rows *tol f·h*: improve with the "
+            "contours allowed to move by f × the median slice spacing h; their slice error and "
+            "verify are against the input stack, so they show the deviation.\n"
+            + ("\n## What a tolerance buys\n\n" + tt + "\n\nThe first row of a stack is *ours "
+               "improved* with the geometry kept (deviation 0). *Kept geometry allows*: the best "
+               "radius ratio / min dihedral angle any tet on the worst kept facet triangle can "
+               "have (`geometric_bound`).\n" if tt else "")
+            + f"\nWhole run: {time.perf_counter() - t_all:.0f} s.\n")
     from slicefem._atomic import atomic_path
 
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -148,18 +148,21 @@ def test_refuses_a_result_that_moves_the_boundary(monkeypatch):
     mesh, stack = extruded()
 
     def bad_mesher(P, F, pairs, ncell, cell_region, size, algorithm=1):
-        pts, tets, region = real(P, F, pairs, ncell, cell_region, size, algorithm)
-        pts = pts.copy()
-        i = int(np.argmax(np.linalg.norm(pts[:, :2], axis=1)))  # an outer boundary point
-        pts[i, :2] *= 1.01
-        return pts, tets, region
+        out = []
+        for pts, tets, region in real(P, F, pairs, ncell, cell_region, size, algorithm):
+            pts = pts.copy()
+            i = int(np.argmax(np.linalg.norm(pts[:, :2], axis=1)))  # an outer boundary point
+            pts[i, :2] *= 1.01
+            out.append((pts, tets, region))
+        return out
 
     real = imp._mesh_gmsh
     monkeypatch.setattr(imp, "_mesh_gmsh", bad_mesher)
     out, rep = improve(mesh, stack, mesher="gmsh", max_steps=0)
     assert out is mesh
     assert not any(s["accepted"] for s in rep.steps)
-    assert "geometry not kept" in rep.steps[0]["reason"] or "verify failed" in rep.steps[0]["reason"]
+    for st in rep.steps:  # the mesh as generated and after the extra optimisation
+        assert "geometry not kept" in st["reason"] or "verify failed" in st["reason"], st
 
 
 def test_kept_geometry_detects_a_moved_interface_point():

@@ -696,7 +696,12 @@ def _mesh_tetgen(P, F, pairs, seeds, cell_region, cell_maxvol, radius_edge, min_
     return allp, tets, cell_region[attr[keep] - 1]
 
 
-def _mesh_gmsh(P, F, pairs, ncell, cell_region, size, algorithm=1):
+_GMSH_OPTIMIZE = (("", 5), ("Netgen", 2), ("Relocate3D", 3))
+
+
+def _mesh_gmsh(P, F, pairs, ncell, cell_region, size, algorithm=1, optimize=_GMSH_OPTIMIZE):
+    """Gmsh on the fixed facets: ``[(points, tets, region)]`` as generated, then (with
+    ``optimize``) after the extra optimisation passes."""
     import gmsh
 
     used_cells = np.unique(pairs[pairs >= 0])
@@ -730,32 +735,43 @@ def _mesh_gmsh(P, F, pairs, ncell, cell_region, size, algorithm=1):
         if size is not None:
             gmsh.model.mesh.setSizeCallback(
                 lambda dim, tag, x, y, z, lc: float(min(lc, size(np.array([[x, y, z]]))[0])))
+        def extract():
+            nt, xyz, _ = gmsh.model.mesh.getNodes()
+            nt = nt.astype(np.int64)
+            xyz = xyz.reshape(-1, 3)
+            # Match the facet points by exact coordinates (gmsh may renumber nodes).
+            lookup = {P[i].tobytes(): i for i in np.flatnonzero(added)}
+            idx = np.array([lookup.get(x.tobytes(), -1) for x in xyz], np.int64)
+            if (idx >= 0).sum() != int(added.sum()):
+                raise MeshingError("gmsh moved or dropped a facet point")
+            extra = idx < 0
+            idx[extra] = len(P) + np.arange(int(extra.sum()))
+            allp = np.r_[P, xyz[extra]]
+            tag2idx = np.full(int(nt.max()) + 1, -1)
+            tag2idx[nt] = idx
+            tets, region = [], []
+            for c, v in vols:
+                _, en = gmsh.model.mesh.getElementsByType(4, v)
+                t = tag2idx[en.reshape(-1, 4).astype(np.int64)]
+                tets.append(t)
+                region.append(np.full(len(t), cell_region[c]))
+            return allp, np.concatenate(tets), np.concatenate(region)
+
         try:
             gmsh.model.mesh.generate(3)
+            out = [extract()]
+            if optimize:
+                # More optimisation passes than generate's: gmsh's own tet optimiser,
+                # Netgen's, then relocation of the interior nodes (the fixed surfaces stay).
+                # Not always better (the 24-point crown: min 8.6 -> 6.9 deg): both are kept.
+                for method, n_iter in optimize:
+                    gmsh.model.mesh.optimize(method, niter=n_iter)
+                out.append(extract())
         except Exception as err:  # gmsh raises plain Exception
             raise MeshingError(f"gmsh: {err}") from err
-        nt, xyz, _ = gmsh.model.mesh.getNodes()
-        nt = nt.astype(np.int64)
-        xyz = xyz.reshape(-1, 3)
-        # Match the facet points by exact coordinates (gmsh may renumber nodes).
-        lookup = {P[i].tobytes(): i for i in np.flatnonzero(added)}
-        idx = np.array([lookup.get(x.tobytes(), -1) for x in xyz], np.int64)
-        if (idx >= 0).sum() != int(added.sum()):
-            raise MeshingError("gmsh moved or dropped a facet point")
-        extra = idx < 0
-        idx[extra] = len(P) + np.arange(int(extra.sum()))
-        allp = np.r_[P, xyz[extra]]
-        tag2idx = np.full(int(nt.max()) + 1, -1)
-        tag2idx[nt] = idx
-        tets, region = [], []
-        for c, v in vols:
-            _, en = gmsh.model.mesh.getElementsByType(4, v)
-            t = tag2idx[en.reshape(-1, 4).astype(np.int64)]
-            tets.append(t)
-            region.append(np.full(len(t), cell_region[c]))
     finally:
         gmsh.finalize()
-    return allp, np.concatenate(tets), np.concatenate(region)
+    return out
 
 
 def _compact(points, tets, region, names) -> TetMesh:
@@ -1126,12 +1142,23 @@ def improve(
                 m2 = attempt("tetgen", lambda: _compact(*_mesh_tetgen(
                     P, F, pairs, seeds, seed_region, maxvol, radius_edge, min_dihedral),
                     mesh.region_names))
+                if m2 is not None:
+                    polish(m2, "tetgen")
             else:
                 alg = 1 if which == "gmsh" else 10
-                m2 = attempt(which, lambda alg=alg: _compact(*_mesh_gmsh(
-                    P, F, pairs, ncell, seed_region, size, alg), mesh.region_names))
-            if m2 is not None:
-                polish(m2, which)
+                results: list = []
+
+                def run_gmsh(alg=alg, results=results):
+                    results.extend(_mesh_gmsh(P, F, pairs, ncell, seed_region, size, alg))
+                    return _compact(*results[0], mesh.region_names)
+
+                m2 = attempt(which, run_gmsh)  # its time includes the extra optimisation
+                if m2 is not None:
+                    polish(m2, which)
+                if len(results) > 1:
+                    m3 = attempt(which + "+opt", lambda r=results[1]: _compact(*r, mesh.region_names))
+                    if m3 is not None:
+                        polish(m3, which + "+opt")
     if max_steps > 0 and not candidates:
         fixed, planar = _movable(mesh, mesh, planes)
         sm = attempt("smooth", lambda: smooth_interior(mesh, fixed, sweeps=max_steps, planar=planar))
