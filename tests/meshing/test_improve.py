@@ -410,3 +410,33 @@ def test_select_parsers():
             parse_z_range(bad)
     with pytest.raises(InputError):
         parse_merge("a=")
+
+
+# ---------------------------------------------------------------------------- a hard case
+def test_annulus_case_reaches_min_dihedral_and_radius_ratio_with_geometry_kept():
+    """The genus-1 tube of the hard-case suite (64-point contours 0.3 apart: sampling within
+    5x of the slice spacing) from the reconstruction: min dihedral >= 10 deg and no tet with
+    radius ratio < 0.1 after improve, the sections exact, the boundary the same point set
+    plus points on its old faces, every region volume unchanged."""
+    pytest.importorskip("CGAL")
+    pytest.importorskip("gmsh")
+    from slicefem.cases import CASES
+    from slicefem.meshing.reconstruct import reconstruct
+
+    stack = CASES["annulus"].build()
+    raw = reconstruct(stack).mesh
+    out, rep = improve(raw, stack)
+    q = tet_quality(out)
+    assert q["min_dihedral"].min() >= 10.0
+    assert q["radius_ratio"].min() >= 0.1
+    assert tet_quality(raw)["min_dihedral"].min() < 10.0  # the raw mesh did not
+    v = verify(out, stack)
+    assert v.passed, v.failed
+    assert v["P3"].figures["max_area_rel_error"] < 1e-12
+    g = kept_geometry(raw, out, stack.z)
+    assert g["kept"] and g["old_points_kept"] == g["old_points"]
+    assert g["max_added_distance"] <= 1e-9
+    vo, vn = raw.region_volumes(), out.region_volumes()
+    assert set(vo) == set(vn)
+    for k in vo:
+        assert vn[k] == pytest.approx(vo[k], rel=1e-12)

@@ -15,7 +15,9 @@ when the stack is given) and the worst shape is not worse than before:
    flat slabs can hold well-shaped tets. New points lie in the plane inside the old faces.
 2. **Re-mesh the cells** between the constraint facets (TetGen ``-pYq`` with the facets
    kept as they are, or Gmsh with the Netgen optimiser on the same fixed surfaces), one
-   region attribute per cell; void cells are dropped.
+   region attribute per cell; void cells are dropped. Gmsh's mesh is taken twice: as
+   generated, and after more passes of its tet optimiser, Netgen's and Relocate3D (better
+   worst radius ratio on most cases, not always a better worst dihedral angle).
 3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
    is kept only where the worst dihedral angle of the vertex star gets better.
 
