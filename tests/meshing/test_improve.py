@@ -176,15 +176,21 @@ def test_kept_geometry_detects_a_moved_interface_point():
     assert not kept_geometry(mesh, moved, stack.z)["kept"]
 
 
-def test_smoothing_moves_only_free_points_and_keeps_volumes_positive():
+@pytest.mark.parametrize("target", [0.0, 30.0])
+def test_smoothing_moves_only_free_points_and_keeps_volumes_positive(target):
     mesh, stack = extruded()
     out, _ = improve(mesh, stack, max_steps=0)
     fixed, planar = imp._movable(mesh, out, stack.z)
-    sm = smooth_interior(out, fixed, sweeps=3, planar=planar)
+    sm = smooth_interior(out, fixed, sweeps=3, planar=planar, target=target)
     np.testing.assert_array_equal(sm.points[fixed], out.points[fixed])
     np.testing.assert_array_equal(sm.points[planar, 2], out.points[planar, 2])
     assert (sm.volumes > 0).all()
-    assert tet_quality(sm)["min_dihedral"].min() >= tet_quality(out)["min_dihedral"].min() - 1e-9
+    assert sm.volumes.sum() == pytest.approx(out.volumes.sum(), rel=1e-12)
+    q0, q1 = tet_quality(out)["min_dihedral"], tet_quality(sm)["min_dihedral"]
+    if target == 0:
+        assert q1.min() >= q0.min() - 1e-9
+    else:  # the shortfall below the target shrinks
+        assert (np.maximum(target - q1, 0) ** 2).sum() < (np.maximum(target - q0, 0) ** 2).sum()
 
 
 @pytest.mark.slow

@@ -786,8 +786,12 @@ def _compact(points, tets, region, names) -> TetMesh:
 
 # ---------------------------------------------------------------------------- step 3: smoothing
 def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
-                    planar: NDArray[np.bool_] | None = None) -> TetMesh:
+                    planar: NDArray[np.bool_] | None = None, target: float = 0.0) -> TetMesh:
     """Move interior vertices where the worst dihedral angle of their star improves.
+
+    With ``target > 0`` a move is also kept where the star's worst angle is not worse and
+    its shortfall below ``target`` (sum of squared degrees) gets smaller, and small steps
+    along the axes are tried besides the ideal-apex position (a pattern search).
 
     Parameters
     ----------
@@ -799,6 +803,9 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
         Points (not fixed) that may move only in their ``z`` plane: points added inside
         a slice-plane facet, away from its edges. All tets around them stay positive,
         so their in-plane faces keep covering the same polygon.
+    target : float, default: 0
+        Dihedral angle (degrees) below which a star's tets count as poor; 0: only the
+        worst angle counts.
 
     Returns
     -------
@@ -860,15 +867,41 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
                 cand_a[:, 2] = np.where(planar[vs], pts[vs, 2], cand_a[:, 2])
             best_pos = pts[vs].copy()
             best_q = worst_old[vs]
-            for alpha in (1.0, 0.5, 0.25):
+            # Second criterion: the star's shortfall below ``target`` (sum of squares), so a
+            # move that lifts the star's other poor tets, its worst one not worse, is kept.
+            pen = np.zeros(n)
+            np.add.at(pen, tv, np.maximum(target - q_old, 0.0) ** 2)
+            best_pen = pen[vs]
+            # Star size: mean edge length of the faces opposite the vertex.
+            hsum = np.zeros(n)
+            np.add.at(hsum, tv, el)
+            hv = (hsum / np.maximum(np.bincount(tv, minlength=n), 1))[vs]
+            moves = [alpha * (cand_a - pts[vs]) for alpha in (1.0, 0.5, 0.25)]
+            if target > 0:  # and a pattern search along the axes
+                for step in (0.1, 0.03):
+                    for ax in range(3):
+                        for sg in (1.0, -1.0):
+                            dv = np.zeros((len(vs), 3))
+                            dv[:, ax] = sg * step * hv
+                            moves.append(dv)
+            for dv in moves:
                 trial = pts.copy()
-                trial[vs] = pts[vs] + alpha * (cand_a - pts[vs])
+                trial[vs] = pts[vs] + dv
+                if planar is not None:
+                    trial[vs, 2] = np.where(planar[vs], pts[vs, 2], trial[vs, 2])
                 d_new, v_new = min_dihedral_arrays(trial, tets[tt])
+                d_new = np.where(v_new > 0, d_new, -1.0)
                 worst_new = np.full(n, np.inf)
-                np.minimum.at(worst_new, tv, np.where(v_new > 0, d_new, -1.0))
-                better = worst_new[vs] > best_q + 1e-9
+                np.minimum.at(worst_new, tv, d_new)
+                pen_new = np.zeros(n)
+                np.add.at(pen_new, tv, np.maximum(target - d_new, 0.0) ** 2)
+                wn, pn = worst_new[vs], pen_new[vs]
+                better = ((wn > best_q + 1e-9) & (pn <= best_pen)) | (
+                    (wn >= best_q - 1e-9) & (pn < best_pen * (1 - 1e-6))) if target > 0 else (
+                    wn > best_q + 1e-9)
                 best_pos[better] = trial[vs][better]
-                best_q[better] = worst_new[vs][better]
+                best_q[better] = wn[better]
+                best_pen[better] = pn[better]
             changed = (best_pos != pts[vs]).any(axis=1)
             if changed.any():
                 moved_any = True
@@ -1123,10 +1156,13 @@ def improve(
         candidates.append((m, steps[-1]))
         if max_steps > 0:
             fixed, planar = _movable(mesh, m, planes)
-            sm = attempt(name + "+smooth", lambda: smooth_interior(m, fixed, sweeps=max_steps,
-                                                                   planar=planar))
-            if sm is not None:
-                candidates.append((sm, steps[-1]))
+            # Worst angle first; then also the star's shortfall below 30 deg (lifts the
+            # 1st percentile, sometimes at the cost of the very worst tet): both are kept.
+            for tag, target in (("+smooth", 0.0), ("+smooth30", 30.0)):
+                sm = attempt(name + tag, lambda target=target: smooth_interior(
+                    m, fixed, sweeps=max_steps, planar=planar, target=target))
+                if sm is not None:
+                    candidates.append((sm, steps[-1]))
 
     if P is not None:
         maxvol = None
