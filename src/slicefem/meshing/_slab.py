@@ -3,9 +3,9 @@ symbolic perturbation, tets read back into numpy.
 
 Reading cells from the SWIG bindings one by one costs ~7 µs per cell, so the
 triangulation is dumped with ``write_to_file`` (text, ~1 µs per cell) to a temporary
-file (in ``/dev/shm`` when there is one) and parsed with numpy. The dump prints only a
-few significant digits, so vertices are mapped back to input indices through one pass
-over ``finite_vertices()`` (full precision, the dump's vertex order).
+file (in ``/dev/shm`` when there is one) and parsed with numpy. The dump is written with
+17 significant digits, so its vertex coordinates are the input doubles exactly and map
+the dump's vertex order back to input indices (no pass over ``finite_vertices()``).
 """
 
 from __future__ import annotations
@@ -17,6 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["delaunay_3", "finite_cells", "triangulate"]
+
+#: Significant digits of the dump: enough for every double to round-trip exactly.
+DUMP_DIGITS = 17
 
 
 def _tmpdir() -> str | None:
@@ -59,11 +62,11 @@ def triangulate(points: NDArray[np.float64]):  # noqa: ANN201
 def finite_cells(dt, pts: NDArray[np.float64]) -> NDArray[np.int64]:  # noqa: ANN001
     """The finite cells of ``dt`` (built from ``pts``) as ``(m, 4)`` indices into ``pts``,
     read through CGAL's text dump."""
-    order = np.array([(p.x(), p.y(), p.z()) for p in (v.point() for v in dt.finite_vertices())])
     fd, name = tempfile.mkstemp(suffix=".cgal", dir=_tmpdir())
     os.close(fd)
     try:
-        dt.write_to_file(name)
+        # 17 significant digits: every double prints and parses back exactly
+        dt.write_to_file(name, DUMP_DIGITS)
         with open(name, "rb") as fh:
             raw = fh.read()
     finally:
@@ -71,6 +74,7 @@ def finite_cells(dt, pts: NDArray[np.float64]) -> NDArray[np.int64]:  # noqa: AN
     n = len(pts)
     # header: dimension, n; then n lines of 3 coordinates; then m; then m cells
     lines = raw.split(b"\n", n + 3)
+    order = np.fromstring(b" ".join(lines[2:n + 2]), dtype=np.float64, sep=" ").reshape(-1, 3)
     m = int(lines[n + 2])
     rest = lines[n + 3]
     # cells: m lines of 4 vertex indices (0 = infinite vertex), then neighbours
@@ -79,7 +83,11 @@ def finite_cells(dt, pts: NDArray[np.float64]) -> NDArray[np.int64]:  # noqa: AN
     finite = (cells > 0).all(axis=1)
     cells = cells[finite] - 1
     # permutation dump order -> input index
-    perm = _match(order, pts)
+    try:
+        perm = _match(order, pts)
+    except RuntimeError:  # pragma: no cover - a dump that did not round-trip
+        exact = np.array([(p.x(), p.y(), p.z()) for p in (v.point() for v in dt.finite_vertices())])
+        perm = _match(exact, pts)
     # CGAL cells are positively oriented (exact predicate): keep its order, never
     # re-orient from rounded coordinates
     return perm[cells]
