@@ -112,6 +112,9 @@ def worker(spec: dict) -> dict:
     mesh = best_rec.mesh
     out["tets"] = mesh.n_tets
     out["points"] = mesh.n_points
+    # peak of the baseline and the reconstruction(s) alone, before verify and the raster
+    # pipeline add theirs
+    out["peak_rss_reconstruct_mib"] = _rss_mib()
     t0, c0 = time.perf_counter(), time.process_time()
     rep = verify(mesh, stack)
     out["verify_time"] = time.perf_counter() - t0
@@ -231,14 +234,15 @@ def _name(r: dict) -> str:
 
 def table_stages(rows: list[dict]) -> str:
     head = ("| input | contour pts | slices | tets | slices s | delaunay s | classify s | "
-            "subdivide s | **total s** | CGAL bare s (insert+extract) | **ratio** | ratio of CPU "
-            "s | verify s (÷ total, ÷ CPU) | verified | peak RSS MiB |")
-    lines = [head, "|" + "---|" * 15]
+            "repair s | subdivide s | **total s** | CGAL bare s (insert+extract) | **ratio** | "
+            "ratio of CPU s | verify s (÷ total, ÷ CPU) | verified | peak RSS MiB: "
+            "reconstruct / with verify |")
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         if "error" in r:
             b = r.get("baseline", {})
             lines.append(f"| {_name(r)} | {r.get('contour_points', '–')} | {r.get('slices', '–')}"
-                         f" | – | – | – | – | – | error: {r['error'][:60]} | "
+                         f" | – | – | – | – | – | – | error: {r['error'][:60]} | "
                          f"{_f(b.get('total'))} | – | – | – | – | "
                          f"{_f(r.get('peak_rss_mib'), '.0f')} |")
             continue
@@ -247,11 +251,11 @@ def table_stages(rows: list[dict]) -> str:
         lines.append(
             f"| {_name(r)} | {r['contour_points']} | {r['slices']} | {r['tets']} | "
             f"{_f(t.get('slices'))} | {_f(t.get('delaunay'))} | {_f(t.get('classify'))} | "
-            f"{_f(t.get('subdivide'))} | **{_f(t['total'])}** | {_f(b['total'])} "
+            f"{_f(t.get('repair'))} | {_f(t.get('subdivide'))} | **{_f(t['total'])}** | {_f(b['total'])} "
             f"({_f(b['insert'])}+{_f(b['extract'])}) | **{_f(t['total'] / b['total'])}** | "
             f"{_f(t['cpu'] / b['cpu'])} | {_f(r['verify_time'])} "
             f"({_f(r['verify_time'] / t['total'])}, {_f(r['verify_cpu'] / t['cpu'])}) | {ver} | "
-            f"{_f(r['peak_rss_mib'], '.0f')} |")
+            f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / {_f(r['peak_rss_mib'], '.0f')} |")
     return "\n".join(lines)
 
 
