@@ -2,8 +2,9 @@
 
 For each slice: a conforming Delaunay triangulation (Shewchuk's Triangle, switches
 ``p`` + ``D``, never moving an input point) that contains every contour edge, possibly
-split into sub-edges; interior Steiner points (a jittered hexagonal grid at the target
-spacing, or Triangle's quality refinement ``q`` + area bound); a coarse exterior frame of
+split into sub-edges; interior Steiner points (jittered hexagonal grids, at the target
+spacing near the contours and coarser deeper inside, or Triangle's quality refinement
+``q`` + area bound); a coarse exterior frame of
 void points, rotated from slice to slice so that xy positions never repeat; and, in a second pass, *void points* taken from the neighbour slices (the
 circumcentres of the neighbour's in-domain triangles that fall outside this slice's
 regions, spec Step 1b-3): they give a region with no partner a mid-slab end instead of
@@ -39,6 +40,10 @@ JITTER_SEED = 20261212
 VOID_CLEARANCE = 0.5
 #: Minimum angle (degrees) of Triangle's quality refinement.
 MIN_ANGLE = 25
+#: Interior grading: the grid spacing doubles where the distance to the contours passes
+#: ``GRADE_BAND`` times the current spacing, at most ``GRADE_LEVELS`` times.
+GRADE_BAND = 2.0
+GRADE_LEVELS = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,16 +100,28 @@ def _frame(stack: ContourStack, k: int, spacing: float) -> NDArray[np.float64]:
 
 def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
                  ) -> NDArray[np.float64]:
-    """Jittered hexagonal grid of Steiner points: spacing ``spacing`` inside the contours'
-    bounding box (regions, holes and gaps alike), ``3 * spacing`` further out inside the
-    frame; none closer than ``spacing / 2`` to a contour. Rotated, shifted and jittered
-    per slice so that no xy position repeats from slice to slice."""
+    """Graded, jittered hexagonal grids of Steiner points (regions, holes, gaps and the
+    exterior alike, inside the frame): spacing ``spacing`` up to ``GRADE_BAND * spacing``
+    from the contours, then doubling each time the distance doubles, at most
+    ``GRADE_LEVELS`` times; none closer than half its spacing to a contour, to the
+    frame or to a point of a finer grid. The number of Steiner points is then of the
+    order of the contour points (times the levels), not of the area over
+    ``spacing**2``. Rotated, shifted and jittered per slice so that no xy position
+    repeats from slice to slice."""
+    from scipy.spatial import cKDTree
+
     rng = np.random.default_rng([JITTER_SEED, k])
     pts = np.concatenate(sl.loops)
     lo, hi = pts.min(0), pts.max(0)
-    out = []
-    for step, (a, b) in ((spacing, (lo - spacing, hi + spacing)),
-                         (3.0 * spacing, (frame.min(0), frame.max(0)))):
+    f_lo, f_hi = frame.min(0), frame.max(0)
+    frame_poly, frame_ring = shapely.Polygon(frame), shapely.LinearRing(frame)
+    kept: list[NDArray[np.float64]] = []
+    for level in range(GRADE_LEVELS + 1):
+        step = spacing * 2.0**level
+        d_min = 0.5 * spacing if level == 0 else GRADE_BAND * spacing * 2.0 ** (level - 1)
+        d_max = np.inf if level == GRADE_LEVELS else GRADE_BAND * spacing * 2.0**level
+        a = np.maximum(lo - d_max, f_lo)
+        b = np.minimum(hi + d_max, f_hi)
         dy = step * np.sqrt(3.0) / 2.0
         ny = int(np.ceil((b[1] - a[1]) / dy)) + 1
         nx = int(np.ceil((b[0] - a[0]) / step)) + 1
@@ -116,17 +133,15 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
         y = a[1] + (iy + off[1]) * dy
         g = np.c_[x.ravel(), y.ravel()]
         g += rng.uniform(-JITTER, JITTER, g.shape) * step
-        if step > spacing:  # coarse ring: outside the fine box only
-            inner = np.all((g > lo - spacing) & (g < hi + spacing), axis=1)
-            g = g[~inner]
-        out.append(g)
-    g = np.concatenate(out)
-    inside_frame = shapely.contains_xy(shapely.Polygon(frame), g[:, 0], g[:, 1])
-    g = g[inside_frame]
-    g = g[_contour_distance(sl, g, spacing) >= 0.5 * spacing]
-    # away from the frame too
-    d2 = shapely.distance(shapely.points(g), shapely.LinearRing(frame))
-    return g[d2 >= 0.5 * spacing]
+        g = g[shapely.contains_xy(frame_poly, g[:, 0], g[:, 1])]
+        d = _contour_distance(sl, g, spacing)
+        g = g[(d >= d_min) & (d < d_max)]
+        g = g[shapely.distance(shapely.points(g), frame_ring) >= 0.5 * step]
+        if kept and len(g):
+            near, _ = cKDTree(np.concatenate(kept)).query(g, k=1)
+            g = g[near >= 0.25 * step]
+        kept.append(g)
+    return np.concatenate(kept)
 
 
 def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float64],
