@@ -513,14 +513,18 @@ def reconstruct(
                    point_data={"slice": np.concatenate(point_slice)[used_p]},
                    cell_data={"slab": slab, "layer": layer})
     times["subdivide"] = t_sub + time.perf_counter() - ts
-    vols = _volumes(mesh.points, mesh.tets)
+    # per-label volumes in blocks (no array of all tet volumes)
+    vols = np.zeros(R + 1)
+    for i in range(0, mesh.n_tets, 1 << 20):
+        vols += np.bincount(region[i:i + (1 << 20)], minlength=R + 1,
+                            weights=_volumes(mesh.points, mesh.tets[i:i + (1 << 20)]))
     report.update({
         "points": mesh.n_points,
         "tets": mesh.n_tets,
         "contour_points": stack.n_points,
         "slices": stack.n_slices,
         "labels": {lab: i + 1 for i, lab in enumerate(stack.labels)},
-        "volumes": {stack.labels[r - 1]: float(vols[region == r].sum()) for r in range(1, R + 1)},
+        "volumes": {stack.labels[r - 1]: float(vols[r]) for r in range(1, R + 1)},
         "conform_rounds": rounds,
         "per_slab": per_slab,
     })
