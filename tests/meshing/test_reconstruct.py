@@ -308,3 +308,32 @@ def test_workers_do_not_change_the_result():
     a = reconstruct(st, verify=False).mesh
     b = reconstruct(st, verify=False, workers=2).mesh
     assert np.array_equal(a.tets, b.tets) and np.array_equal(a.points, b.points)
+
+
+def test_graded_interior_points_follow_the_contours_not_the_area():
+    """Interior Steiner points are graded: their number grows like the contour points
+    (a fine band along the contours, coarser grids inside), not like the area over the
+    spacing squared; they keep half a spacing from the contours and from each other
+    (up to the jitter and the sampled contour distance), and the mesh stays
+    slice-exact."""
+    from scipy.spatial import cKDTree
+
+    from slicefem.meshing._slice import _frame, _grid_points
+
+    s = 0.02
+    c = circle(1.0, 314)                       # contour edge ~ s
+    st = ContourStack.from_arrays([0.0, s, 2 * s], [[c], [circle(1.0, 314, phase=0.01)], [c]])
+    for k, sl in enumerate(st.slices):
+        g = _grid_points(sl, _frame(st, k, s), s, k)
+        r = np.hypot(g[:, 0], g[:, 1])
+        inside = r < 1.0
+        n_area = np.pi / (np.sqrt(3) / 2 * s**2)   # a uniform hex grid at spacing s
+        assert inside.sum() < 0.3 * n_area, (k, inside.sum(), n_area)
+        # the band along the contour (0.5 s to 2 s inside it) keeps the full spacing s
+        d_c = np.abs(r - 1.0)
+        band = 2 * np.pi * 1.5 * s / (np.sqrt(3) / 2 * s**2)
+        assert 0.8 * band < np.sum(inside & (d_c < 2 * s)) < 1.2 * band
+        assert d_c.min() > 0.45 * s
+        pair, _ = cKDTree(g).query(g, k=2)
+        assert pair[:, 1].min() > 0.45 * s
+    check(st, euler=2, components=1)
