@@ -116,7 +116,12 @@ def worker(spec: dict) -> dict:
     # pipeline add theirs
     out["peak_rss_reconstruct_mib"] = _rss_mib()
     t0, c0 = time.perf_counter(), time.process_time()
-    rep = verify(mesh, stack)
+    try:
+        rep = verify(mesh, stack)
+    except MemoryError:  # the reconstruction's figures still stand; say why verify is absent
+        out["verify_error"] = f"MemoryError under the {MAX_GIB:g} GiB cap"
+        out["peak_rss_mib"] = _rss_mib()
+        return out
     out["verify_time"] = time.perf_counter() - t0
     out["verify_cpu"] = time.process_time() - c0
     out["verify_times"] = rep.counts.get("times", {})
@@ -247,6 +252,16 @@ def table_stages(rows: list[dict]) -> str:
                          f"{_f(r.get('peak_rss_mib'), '.0f')} |")
             continue
         t, b = r["times"], r["baseline"]
+        if "verify_error" in r:
+            lines.append(
+                f"| {_name(r)} | {r['contour_points']} | {r['slices']} | {r['tets']} | "
+                f"{_f(t.get('slices'))} | {_f(t.get('delaunay'))} | {_f(t.get('classify'))} | "
+                f"{_f(t.get('repair'))} | {_f(t.get('subdivide'))} | **{_f(t['total'])}** | "
+                f"{_f(b['total'])} ({_f(b['insert'])}+{_f(b['extract'])}) | "
+                f"**{_f(t['total'] / b['total'])}** | {_f(t['cpu'] / b['cpu'])} | – | "
+                f"not run: {r['verify_error']} | "
+                f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / {_f(r['peak_rss_mib'], '.0f')} |")
+            continue
         ver = "yes" if r["passed"] else "no: " + ",".join(r["failed"])
         lines.append(
             f"| {_name(r)} | {r['contour_points']} | {r['slices']} | {r['tets']} | "
@@ -333,7 +348,7 @@ def plot(results: dict, path: Path) -> None:
         ax[0].loglog(x, [r["baseline"]["total"] for r in sz], "s--", label="bare CGAL (lower bound)")
         ax[0].loglog(x, [3 * r["baseline"]["total"] for r in sz], ":", color="grey",
                      label="3 × bare CGAL (target)")
-        ax[0].loglog(x, [r["verify_time"] for r in sz], "^-", label="verify")
+        ax[0].loglog(x, [r.get("verify_time", np.nan) for r in sz], "^-", label="verify")
         ax[0].set_xlabel("contour points (tooth phantom)")
         ax[0].set_ylabel("time [s]")
         ax[0].legend()
