@@ -374,7 +374,8 @@ _NOTES = {
     "lattice_mask": "marching-squares contours of a label volume whose voxel size (a CT's, "
                     "0.9570312) is not a binary fraction: the lattice's exact collinearities "
                     "(diagonal runs above each other in adjacent slices) are broken by "
-                    "rounding into near-degeneracies the exact Delaunay keeps as slivers",
+                    "rounding into near-degeneracies the exact Delaunay keeps as slivers "
+                    "(a kept one is broken by Steiner points)",
 }
 
 

@@ -18,13 +18,7 @@ reconstruct = reconstruct_mod.reconstruct
 
 # Cases the reconstruction does not handle yet, with what verify() reported on them
 # (observed on the tree of the commit that last touched this dict).
-KNOWN_FAILURES: dict[str, str] = {
-    "lattice_mask": "P1: 5 tets with non-positive volume, the sub-tets of one kept sliver "
-                    "parent (a T22 whose internal chord and contour edge lie on one vertical "
-                    "plane within rounding: midpoints rounded, orientation lost); with the "
-                    "binary voxel size 0.95703125 the same mask passes "
-                    "(test_lattice_mask_with_a_binary_voxel_size)",
-}
+KNOWN_FAILURES: dict[str, str] = {}
 # With @seed(20261212) the property test draws the same examples every run.
 RANDOM_FAILS: str | None = None
 
@@ -102,12 +96,18 @@ def test_case_promises():
     assert CASES["tooth"].stack().labels == ("enamel", "dentin", "pulp")
 
 
-def test_lattice_mask_with_a_binary_voxel_size():
-    # the lattice_mask case with its voxel size rounded to a binary fraction: the same
-    # degeneracies are exact, the symbolic perturbation resolves them, the mesh verifies
-    stack = CASES["lattice_mask"].stack(pixel=0.95703125)
-    rep = verify(_reconstructed(stack), stack, expected_components=1, expected_genus=0)
-    assert rep.passed, rep.summary()
+def test_lattice_mask_slivers_are_broken_by_steiner_points():
+    # with the CT's voxel size 0.9570312 one T22 of the lattice_mask slabs is a sliver
+    # with an internal edge (kept): two Steiner points against it and a rebuild
+    # (conform_rounds 1); with the voxel size rounded to a binary fraction the same
+    # degeneracies are exact, the symbolic perturbation resolves them (no round)
+    for pixel, rounds in ((0.9570312, 1), (0.95703125, 0)):
+        stack = CASES["lattice_mask"].stack(pixel=pixel)
+        r = reconstruct(stack, verify=False)
+        rep = verify(r.mesh, stack, expected_components=1, expected_genus=0)
+        assert rep.passed, rep.summary()
+        assert r.report["conform_rounds"] == rounds
+        assert stack.n_points == 350
 
 
 def test_pixel_contours_trace_the_mask_exactly():

@@ -69,6 +69,8 @@ __all__ = ["Reconstruction", "reconstruct", "simplified"]
 OVERLAP_FRACTION = 0.01
 #: Rounds of "split a missing contour sub-edge and rebuild".
 MAX_CONFORM_ROUNDS = 8
+#: Rounds of "break the sliver T22s that have an internal edge and rebuild".
+MAX_SLIVER_ROUNDS = 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -325,6 +327,7 @@ def reconstruct(
     dirty = set(range(n_slabs))
     classes: list[SliceClasses | None] = [None] * stack.n_slices
     rounds = 0
+    sliver_rounds = 0
     t_classify = 0.0
     bar = None
     if progress:
@@ -364,6 +367,11 @@ def reconstruct(
             if len(C.missing):
                 S[k] = _split_edges(S[k], C.missing)
                 changed.add(k)
+                classes[k] = None
+        if not changed and sliver_rounds < MAX_SLIVER_ROUNDS:
+            changed = _break_slivers(S, z, slab_tets, classes)
+            sliver_rounds += 1
+            for k in changed:
                 classes[k] = None
         t_classify += time.perf_counter() - tc
         if not changed:
@@ -745,6 +753,81 @@ def _tri_key_sorted(t, n):  # noqa: ANN001, ANN202
     from slicefem.meshing._classify import tri_keys
 
     return tri_keys(t, n)
+
+
+def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list,
+                   classes: list[SliceClasses | None]) -> set[int]:
+    """Slices that get Steiner points against sliver T22s; ``S`` updated in place.
+
+    A T22 whose two in-plane edges lie on one vertical plane (two collinear, overlapping
+    Voronoi edges: diagonal runs of a pixel lattice above each other) is flat; when the
+    lattice spacing is not a binary fraction the rounded coordinates make it a sliver of
+    relative volume ~1e-15, and the sub-tets of its kept half (an internal edge is a
+    fixed keep) get either orientation from their rounded cut vertices. Two interior
+    points on the perpendicular bisector of that internal edge, a quarter of its length
+    on either side, remove the edge from the slice's Delaunay triangulation (every
+    circle through its ends holds one of them) without changing any region.
+    """
+    add: dict[int, set[tuple[int, int]]] = {}
+    for k, (kind, v, _) in enumerate(slab_tets):
+        i = np.flatnonzero(kind == 2)
+        if not len(i):
+            continue
+        P = _slab_points(S, z, k)
+        i = i[_flat(P, v[i])]
+        if not len(i):
+            continue
+        i = i[_inverted_pieces(P, v[i], z[k], z[k + 1])]
+        if not len(i):
+            continue
+        nA = len(S[k].xy)
+        CA, CB = classes[k], classes[k + 1]
+        in1 = (CA.edge_cls[:, CA.lookup_edge(v[i, :2])] == INTERNAL).any(0)
+        in2 = (CB.edge_cls[:, CB.lookup_edge(v[i, 2:] - nA)] == INTERNAL).any(0)
+        for p in i[in1]:
+            add.setdefault(k, set()).add((int(v[p, 0]), int(v[p, 1])))
+        for p in i[~in1 & in2]:
+            add.setdefault(k + 1, set()).add((int(v[p, 2] - nA), int(v[p, 3] - nA)))
+    for k, edges in add.items():
+        sp = S[k]
+        e = np.array(sorted(edges), np.int64)
+        a, b = sp.xy[e[:, 0]], sp.xy[e[:, 1]]
+        m, d = 0.5 * (a + b), b - a
+        nrm = 0.25 * np.c_[-d[:, 1], d[:, 0]]
+        new = np.r_[m + nrm, m - nrm]
+        # keep clear of the contours (a Steiner point on a contour edge would split it)
+        seg = shapely.MultiLineString(list(sp.xy[sp.edges]))
+        far = shapely.distance(shapely.points(new), seg) > 0.05 * np.r_[
+            np.hypot(*d.T), np.hypot(*d.T)]
+        S[k] = SlicePoints(np.r_[sp.xy, new[far]], sp.edges, sp.edge_loop, sp.tri,
+                           sp.tri_fill)
+    return set(add)
+
+
+def _inverted_pieces(P: NDArray[np.float64], v: NDArray[np.int64], z0: float, z1: float
+                     ) -> NDArray[np.bool_]:
+    """Which T22s ``v`` (sorted slab-local ids, ``P`` the slab points) would give a
+    sub-tet of non-positive volume once cut at mid-slab with rounded cut vertices (the
+    same coordinates, templates and id order as the subdivision)."""
+    m = len(v)
+    big = int(v.max()) + 1
+    mids = 0.5 * (P[v[:, [0, 0, 1, 1]]] + P[v[:, [2, 3, 2, 3]]])
+    mids[..., 2] = 0.5 * (z0 + z1)
+    pts = np.concatenate([P[v], mids], axis=1).reshape(-1, 3)          # 8 per parent
+    base = 8 * np.arange(m)[:, None]
+    # ids in the subdivision's order: slice ids, then cut ids (cross-edge keys increase
+    # in the order rp, rq, sp, sq since r < s and p < q)
+    ids = np.c_[v, big + np.arange(4)[None, :].repeat(m, 0)]
+    odd = np.zeros(m, bool)
+    sub, parent, _ = pieces(np.full(m, 2), ids, ids[:, 4:], np.ones(m, bool),
+                            np.ones(m, bool), odd)
+    loc = np.where(sub >= big, sub - big + 4, 0)
+    for c in range(4):
+        loc = np.where(sub == v[parent][:, c:c + 1], c, loc)
+    vol = _volumes(pts, base[parent, 0][:, None] + loc)
+    vol_parent = _volumes(pts, base[:, 0][:, None] + np.arange(4)[None, :])
+    neg = (vol * np.sign(vol_parent)[parent]) <= 0
+    return np.bincount(parent[neg], minlength=m) > 0
 
 
 def _split_edges(sp: SlicePoints, missing: NDArray[np.int64]) -> SlicePoints:
