@@ -32,3 +32,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! .venv/bin/python -
     || echo "setup: note: scikit-sparse (CHOLMOD) did not build; the AMG solver is used instead"
   echo "$want" > "$stamp"
 fi
+
+# Compile the numba kernels now (cached on disk) rather than inside the first demo run.
+.venv/bin/python -m slicefem._warmup || echo "setup: warning: numba warm-up failed; kernels compile on first use"
