@@ -856,6 +856,101 @@ def _cyc_excess(vals: list[int], R: int) -> int:
     return out
 
 
+@numba.njit(cache=True)
+def _runs_cyclic_nb(mask, n, out):  # noqa: ANN001, ANN202
+    """:func:`_runs_cyclic` into ``out[:n]``; returns the number of runs."""
+    any_, all_ = False, True
+    for i in range(n):
+        any_ |= mask[i]
+        all_ &= mask[i]
+    if not any_:
+        out[:n] = -1
+        return 0
+    if all_:
+        out[:n] = 0
+        return 1
+    start = 0
+    for i in range(n):
+        if mask[i] and not mask[(i - 1) % n]:
+            start = i
+            break
+    rid = -1
+    for k in range(n):
+        i = (start + k) % n
+        if mask[i]:
+            if not mask[(i - 1) % n]:
+                rid += 1
+            out[i] = rid
+        else:
+            out[i] = -1
+    return rid + 1
+
+
+@numba.njit(cache=True)
+def _link_components_nb(sb, st, n, rb, rt, uf):  # noqa: ANN001, ANN202
+    """:func:`_link_components` on the first ``n`` entries (work arrays given)."""
+    nb = _runs_cyclic_nb(sb, n, rb)
+    nt = _runs_cyclic_nb(st, n, rt)
+    for x in range(nb + nt):
+        uf[x] = x
+    for i in range(n):
+        if rb[i] >= 0 and rt[i] >= 0:
+            a = rb[i]
+            while uf[a] != a:
+                a = uf[a]
+            b = nb + rt[i]
+            while uf[b] != b:
+                b = uf[b]
+            if a != b:
+                uf[a] = b
+    c = 0
+    for x in range(nb + nt):
+        if uf[x] == x:
+            c += 1
+    return c
+
+
+@numba.njit(cache=True)
+def _two_layer_link_excess(cand, first_inc, parent, succ, lo, up, R):  # noqa: ANN001, ANN202
+    """:func:`_link_excess` of the two-layer link around each closed ring ``cand``
+    (lower levels ``lo``, upper ``up`` of its parents in ring order), in one pass."""
+    out = np.zeros(len(cand), np.int64)
+    cap = 10_002
+    cyc = np.empty(cap, np.int64)
+    sb = np.empty(cap, np.bool_)
+    st = np.empty(cap, np.bool_)
+    rb = np.empty(cap, np.int64)
+    rt = np.empty(cap, np.int64)
+    uf = np.empty(2 * cap, np.int64)
+    for ci in range(len(cand)):
+        start = first_inc[cand[ci]]
+        n = 0
+        i = start
+        while True:
+            cyc[n] = parent[i]
+            n += 1
+            i = succ[i]
+            if i < 0 or i == start or n > 10_000:
+                break
+        ex = 0
+        for kind in range(2 * R - 1):
+            for neg in (False, True):
+                any_ = False
+                for j in range(n):
+                    x, y = lo[cyc[j]], up[cyc[j]]
+                    if kind < R:
+                        fb, ft = x > kind, y > kind
+                    else:
+                        fb, ft = x == kind - R + 1, y == kind - R + 1
+                    sb[j] = fb != neg
+                    st[j] = ft != neg
+                    any_ |= sb[j] or st[j]
+                if any_:
+                    ex += _link_components_nb(sb, st, n, rb, rt, uf) - 1
+        out[ci] = ex
+    return out
+
+
 def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArray[np.int64],
                  R: int, max_moves: int = 2000) -> NDArray[np.int64] | None:
     """Levels of the middle pieces when a slab needs three layers (spec §4.3/R4), else None.
@@ -913,9 +1008,15 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
             cycles[e] = rings.cycle(e)[0]
         return cycles[e]
 
-    bad = [int(e) for e in cand
-           if _link_excess([int(lo[p]) for p in cyc(int(e))],
-                           [int(up[p]) for p in cyc(int(e))], R) > 0]
+    # the first incidence of each edge starts its walk (closed rings: any start will do)
+    o = np.argsort(e_of, kind="stable")
+    starts = np.r_[0, np.flatnonzero(np.diff(e_of[o])) + 1]
+    first_inc = np.empty(E, np.int64)
+    first_inc[e_of[o][starts]] = o[starts]
+    excess = _two_layer_link_excess(cand.astype(np.int64), first_inc, p_of.astype(np.int64),
+                                    rings.succ.astype(np.int64), lo.astype(np.int64),
+                                    up.astype(np.int64), int(R))
+    bad = [int(e) for e in cand[excess > 0]]
     if not bad:
         return None
     mid = lo.astype(np.int64).copy()
