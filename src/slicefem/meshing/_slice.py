@@ -232,8 +232,8 @@ def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float) -> NDAr
     for lp in sl.loops:
         nxt = np.roll(lp, -1, axis=0)
         n = np.maximum(1, np.ceil(np.linalg.norm(nxt - lp, axis=1) / (0.25 * spacing))).astype(int)
-        t = np.concatenate([np.arange(m) / m for m in n])
         i = np.repeat(np.arange(len(lp)), n)
+        t = (np.arange(int(n.sum())) - (np.cumsum(n) - n)[i]) / n[i]  # k / m on each edge
         dense.append(lp[i] + t[:, None] * (nxt[i] - lp[i]))
     d, _ = cKDTree(np.concatenate(dense)).query(q, k=1)
     return d
