@@ -442,19 +442,35 @@ def test_cli_check_without_contours_and_bad_input(cylinder_files, capsys, tmp_pa
     assert "error" in capsys.readouterr().err
 
 
-def test_compiled_geometry_kernel_matches_the_array_version(cylinder, monkeypatch):
-    import sys
+def _tet_geometry_arrays(pts, tets):
+    """Reference for the compiled kernel: orientation det, volume, dihedral and solid angles
+    as whole-array numpy expressions (face normals, their angles, Girard's formula)."""
+    from slicefem.meshing.verify import _EDGE_FACES, _VERTEX_EDGES
 
-    vmod = sys.modules["slicefem.meshing.verify"]
+    p = pts[tets]                                             # (m, 4, 3)
+    e1, e2, e3 = (p[:, i] - p[:, 0] for i in (1, 2, 3))
+    det = np.einsum("ij,ij->i", e1, np.cross(e2, e3))
+    # outward normals of the faces opposite vertices 0..3 (1..3 from the edges, 0 closes them)
+    n1, n2, n3 = np.cross(e3, e2), np.cross(e1, e3), np.cross(e2, e1)
+    nrm = np.stack([-(n1 + n2 + n3), n1, n2, n3], axis=1)     # (m, 4, 3)
+    ln = np.linalg.norm(nrm, axis=2, keepdims=True)
+    nrm = nrm / np.where(ln == 0, 1.0, ln)
+    cos = -(nrm[:, _EDGE_FACES[:, 0]] * nrm[:, _EDGE_FACES[:, 1]]).sum(axis=2)
+    dih = np.arccos(np.clip(cos, -1.0, 1.0))
+    solid = dih[:, _VERTEX_EDGES].sum(axis=2) - np.pi
+    return np.sign(det).astype(np.int64), det / 6.0, dih, solid
+
+
+def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
+    from slicefem.meshing.verify import _tet_geometry
+
     mesh, _ = cylinder
-    monkeypatch.setattr(vmod, "_geometry_kernel", lambda m: None)
-    ref = vmod._tet_geometry(mesh.points, mesh.tets)
-    monkeypatch.undo()
-    pytest.importorskip("numba")
-    monkeypatch.setattr(vmod, "NUMBA_MIN_TETS", 0)
-    assert vmod._geometry_kernel(mesh.n_tets) is not None
-    got = vmod._tet_geometry(mesh.points, mesh.tets)
+    tets = mesh.tets.copy()
+    tets[3] = tets[3][[1, 0, 2, 3]]                           # one inverted tet
+    ref = _tet_geometry_arrays(mesh.points, tets)
+    got = _tet_geometry(mesh.points, tets)
     np.testing.assert_array_equal(got[0], ref[0])
+    assert got[0][3] == -1 and (np.delete(got[0], 3) == 1).all()
     for a, b in zip(got[1:], ref[1:]):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 

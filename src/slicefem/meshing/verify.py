@@ -724,17 +724,14 @@ def _exact_orient(p: NDArray[np.float64]) -> int:
     return (d > 0) - (d < 0)
 
 
-def _cross(ax, ay, az, bx, by, bz):  # noqa: ANN001, ANN202
-    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-
-
 # Local edges meeting at each local vertex (Girard: solid angle = Σ dihedral − π).
 _VERTEX_EDGES = np.array([[0, 1, 2], [0, 3, 4], [1, 3, 5], [2, 4, 5]], dtype=np.int64)
 
 
-def _geometry_kernel_py(pts, tets, ef, ve):  # noqa: ANN001, ANN202
+@numba.njit(cache=True, nogil=True)
+def _geometry_kernel_nb(pts, tets, ef, ve):  # noqa: ANN001, ANN202
     """Per tet: float orientation det, Shewchuk's permanent, 6 dihedral angles, 4 solid
-    angles. One fused loop (compiled with numba when available)."""
+    angles. One fused loop."""
     m = tets.shape[0]
     det = np.empty(m)
     perm = np.empty(m)
@@ -778,27 +775,6 @@ def _geometry_kernel_py(pts, tets, ef, ve):  # noqa: ANN001, ANN202
     return det, perm, dih, solid
 
 
-_KERNEL: list = []
-#: Tets from which the compiled kernel pays for loading numba (~0.5 s once per process).
-NUMBA_MIN_TETS = 300_000
-
-
-def _geometry_kernel(m: int):  # noqa: ANN202
-    """The numba-compiled kernel (cached on disk), or None to use array expressions."""
-    import sys
-
-    if m < NUMBA_MIN_TETS and "numba" not in sys.modules:
-        return None
-    if not _KERNEL:
-        try:
-            import numba
-
-            _KERNEL.append(numba.njit(cache=True, nogil=True)(_geometry_kernel_py))
-        except ImportError:  # pragma: no cover - numba is a dependency
-            _KERNEL.append(None)
-    return _KERNEL[0]
-
-
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: ANN201
                   max_exact: int = 20000):
     """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
@@ -811,46 +787,15 @@ def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: AN
     dihedral : (m, 6) float
     solid : (m, 4) float
     """
-    kernel = _geometry_kernel(len(tets))
-    if kernel is not None:
-        det, perm, dih, solid = kernel(np.ascontiguousarray(pts, np.float64),
-                                       np.ascontiguousarray(tets, np.int64),
-                                       _EDGE_FACES, _VERTEX_EDGES)
-        bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
-        sign = np.sign(det).astype(np.int64)
-        unsure = np.flatnonzero(np.abs(det) <= bound)
-        for i in unsure[:max_exact]:
-            sign[i] = _exact_orient(pts[tets[i]])
-        return sign, det / 6.0, dih, solid
-    x, y, z = (pts[:, j][tets] for j in range(3))          # (m, 4) each
-    e = [(x[:, i] - x[:, 0], y[:, i] - y[:, 0], z[:, i] - z[:, 0]) for i in (1, 2, 3)]
-    (e1x, e1y, e1z), (e2x, e2y, e2z), (e3x, e3y, e3z) = e
-    n1 = _cross(e3x, e3y, e3z, e2x, e2y, e2z)
-    n2 = _cross(e1x, e1y, e1z, e3x, e3y, e3z)
-    n3 = _cross(e2x, e2y, e2z, e1x, e1y, e1z)
-    det = -(e1x * n1[0] + e1y * n1[1] + e1z * n1[2])      # = e1 · (e2 × e3)
-    perm = (np.abs(e1x) * (np.abs(e2y) * np.abs(e3z) + np.abs(e2z) * np.abs(e3y))
-            + np.abs(e1y) * (np.abs(e2z) * np.abs(e3x) + np.abs(e2x) * np.abs(e3z))
-            + np.abs(e1z) * (np.abs(e2x) * np.abs(e3y) + np.abs(e2y) * np.abs(e3x)))
+    det, perm, dih, solid = _geometry_kernel_nb(np.ascontiguousarray(pts, np.float64),
+                                                np.ascontiguousarray(tets, np.int64),
+                                                _EDGE_FACES, _VERTEX_EDGES)
     # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
     bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
     sign = np.sign(det).astype(np.int64)
     unsure = np.flatnonzero(np.abs(det) <= bound)
-    if len(unsure):
-        p = pts[tets[unsure[:max_exact]]]
-        for i, q in zip(unsure[:max_exact], p):
-            sign[i] = _exact_orient(q)
-    n0 = (-(n1[0] + n2[0] + n3[0]), -(n1[1] + n2[1] + n3[1]), -(n1[2] + n2[2] + n3[2]))
-    nx = np.stack([n0[0], n1[0], n2[0], n3[0]], axis=1)
-    ny = np.stack([n0[1], n1[1], n2[1], n3[1]], axis=1)
-    nz = np.stack([n0[2], n1[2], n2[2], n3[2]], axis=1)
-    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
-    ln[ln == 0] = 1.0
-    nx, ny, nz = nx / ln, ny / ln, nz / ln
-    fa, fb = _EDGE_FACES[:, 0], _EDGE_FACES[:, 1]
-    cos = -(nx[:, fa] * nx[:, fb] + ny[:, fa] * ny[:, fb] + nz[:, fa] * nz[:, fb])
-    dih = np.arccos(np.clip(cos, -1.0, 1.0))
-    solid = dih[:, _VERTEX_EDGES].sum(axis=2) - np.pi
+    for i in unsure[:max_exact]:
+        sign[i] = _exact_orient(pts[tets[i]])
     return sign, det / 6.0, dih, solid
 
 
