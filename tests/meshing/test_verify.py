@@ -510,13 +510,13 @@ def test_row_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypat
 
 
 def test_face_keys_need_no_cube_of_the_point_count():
-    from slicefem.meshing.verify import TET_FACES, _argsort_by_nb, _face_keys_nb, _face_runs_nb
+    from slicefem.meshing.verify import TET_FACES, _face_runs_nb, _sorted_faces_nb
 
     # two tets sharing a face, with vertex ids near 2**31: n**3 overflows int64, n**2 not
     big = 2**31 - 10
     tets = np.array([[big, big + 1, big + 2, big + 3], [big + 1, big, big + 2, big + 4]])
-    lead, rest, par = _face_keys_nb(tets, TET_FACES, big + 5)
-    order, start, srest = _argsort_by_nb(lead - big, rest, 5)
+    order, start, srest, par = _sorted_faces_nb(tets, TET_FACES, big + 5)
+    assert len(start) == 6                      # counting buckets from the smallest id only
     sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(order, start, srest, par)
     assert nf == 7 and len(one) == 6 and len(ostart) == 0
     assert sorted([sa[0] // 4, sb[0] // 4]) == [0, 1] and not same[0]   # opposite sides

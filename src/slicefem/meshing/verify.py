@@ -219,54 +219,55 @@ _C_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_keys_nb(tets, faces, n):  # noqa: ANN001, ANN202
-    """Per face slot ``4 t + f``: its smallest vertex ``a``, the code ``b n + c`` of the
-    other two (sorted), and the parity of the permutation that sorts it."""
-    m = tets.shape[0]
-    lead = np.empty(4 * m, np.int64)
-    rest = np.empty(4 * m, np.int64)
-    par = np.empty(4 * m, np.int8)
-    for t in range(m):
-        for f in range(4):
-            a = tets[t, faces[f, 0]]
-            b = tets[t, faces[f, 1]]
-            c = tets[t, faces[f, 2]]
-            p = 0
-            if a > b:
-                a, b = b, a
-                p ^= 1
-            if b > c:
-                b, c = c, b
-                p ^= 1
-            if a > b:
-                a, b = b, a
-                p ^= 1
-            lead[4 * t + f] = a
-            rest[4 * t + f] = b * n + c
-            par[4 * t + f] = p
-    return lead, rest, par
+def _face_key_nb(tets, faces, t, f, n):  # noqa: ANN001, ANN202
+    """Face slot ``4 t + f``: its smallest vertex ``a``, the code ``b n + c`` of the other
+    two (sorted), and the parity of the permutation that sorts it."""
+    a = tets[t, faces[f, 0]]
+    b = tets[t, faces[f, 1]]
+    c = tets[t, faces[f, 2]]
+    p = 0
+    if a > b:
+        a, b = b, a
+        p ^= 1
+    if b > c:
+        b, c = c, b
+        p ^= 1
+    if a > b:
+        a, b = b, a
+        p ^= 1
+    return a, b * n + c, p
 
 
 @numba.njit(cache=True, nogil=True)
-def _argsort_by_nb(lead, rest, n_lead):  # noqa: ANN001, ANN202
-    """Stable argsort by ``(lead, rest)``, ``lead`` in ``[0, n_lead)``: a counting sort on
-    ``lead`` (mesh order keeps it local), then each run sorted by ``rest``. Returns the
-    order, where each ``lead`` value starts in it, and ``rest`` in that order."""
-    k = len(lead)
+def _sorted_faces_nb(tets, faces, n):  # noqa: ANN001, ANN202
+    """The face slots ``4 t + f`` stably sorted by (smallest vertex, code of the other two):
+    a counting sort on the smallest vertex (mesh order keeps it local), then each run
+    sorted by the code; the keys are computed in each pass, never stored unsorted.
+    Returns the order, where each smallest-vertex value (from the smallest in ``tets``)
+    starts in it, the codes in that order, and each slot's permutation parity."""
+    m = tets.shape[0]
+    k = 4 * m
+    v0 = tets.min() if m else 0
+    n_lead = (tets.max() - v0 + 1) if m else 0
     start = np.zeros(n_lead + 1, np.int64)
-    for i in range(k):
-        start[lead[i] + 1] += 1
+    par = np.empty(k, np.int8)
+    for t in range(m):
+        for f in range(4):
+            a, _, p = _face_key_nb(tets, faces, t, f, n)
+            start[a - v0 + 1] += 1
+            par[4 * t + f] = p
     for b in range(n_lead):
         start[b + 1] += start[b]
     pos = start[:-1].copy()
     order = np.empty(k, np.int64)
     sc = np.empty(k, np.int64)
-    for i in range(k):
-        b = lead[i]
-        p = pos[b]
-        order[p] = i
-        sc[p] = rest[i]
-        pos[b] = p + 1
+    for t in range(m):
+        for f in range(4):
+            a, r, _ = _face_key_nb(tets, faces, t, f, n)
+            q = pos[a - v0]
+            order[q] = 4 * t + f
+            sc[q] = r
+            pos[a - v0] = q + 1
     for b in range(n_lead):
         s, e = start[b], start[b + 1]
         if e - s <= 1:
@@ -283,7 +284,7 @@ def _argsort_by_nb(lead, rest, n_lead):  # noqa: ANN001, ANN202
             o = np.argsort(sc[s:e], kind="mergesort")
             order[s:e] = order[s:e][o]
             sc[s:e] = sc[s:e][o]
-    return order, start, sc
+    return order, start, sc, par
 
 
 @numba.njit(cache=True, nogil=True)
@@ -483,7 +484,7 @@ def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
 
 @numba.njit(cache=True, nogil=True)
 def _face_runs_nb(order, start, srest, par):  # noqa: ANN001, ANN202
-    """The faces from the face slots sorted by :func:`_argsort_by_nb` (``order``, ``start``,
+    """The faces from the face slots sorted by :func:`_sorted_faces_nb` (``order``, ``start``,
     sorted ``srest``): slot pairs of the faces in 2 tets with whether they lie on the same
     side (same permutation parity), the slots of the faces in 1 tet, the (start, length)
     in ``order`` of faces in 3 or more, and the number of faces."""
@@ -1156,22 +1157,12 @@ def verify(
     props: dict[str, PropertyResult] = {}
     times: dict[str, float] = {}
 
-    # ---- P1: valid tets
-    if m:
-        sign, vol, dih_rad, solid = _tet_geometry(pts, tets)
-    else:
-        sign, vol, dih_rad, solid = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)),
-                                     np.zeros((0, 4)))
-    bad = np.flatnonzero(sign <= 0)
-    times["P1 geometry"] = time.perf_counter() - t0
-    # ---- faces (duplicate tets: two tets on the same side of a shared face, same vertices)
+    # ---- faces first (their sort is the largest temporary; the per-tet angles come after)
     t1 = time.perf_counter()
     # faces: the slots sorted by (smallest vertex, other two); runs of equal keys
-    flead, frest, fpar = _face_keys_nb(tets, TET_FACES, max(n, 1))
-    order, fstart, frest = _argsort_by_nb(flead, frest, max(n, 1))
-    del flead
+    order, fstart, frest, fpar = _sorted_faces_nb(tets, TET_FACES, max(n, 1))
     sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(order, fstart, frest, fpar)
-    del frest
+    del frest, fstart
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
     pa_, pb_ = sa[same_side], sb[same_side]
@@ -1185,6 +1176,48 @@ def verify(
     pa_, pb_ = pa_ // 4, pb_ // 4
     same_t = (_sort_rows(tets[pa_]) == _sort_rows(tets[pb_])).all(axis=1)
     dup_t = np.unique(np.r_[pa_[same_t], pb_[same_t]])
+
+    bslots = np.sort(bslots)
+    bfaces = _face_rows(tets, bslots)
+    bowner = bslots // 4
+    # duplicate coordinates
+    used = np.flatnonzero(np.bincount(tets.ravel(), minlength=n) > 0)
+    pu = pts[used]
+    po = np.lexsort(pu.T[::-1])
+    same_pt = (pu[po][1:] == pu[po][:-1]).all(axis=1)
+    n_dup_pts = int(same_pt.sum())
+    dup_pt_where = _where(pu[po][1:][same_pt] + centre) if n_dup_pts else []
+    del used, pu, po, same_pt
+    fig = {"n_faces": nf, "n_internal_faces": len(sa), "n_surface_faces": len(bslots),
+           "n_faces_in_3_or_more_tets": len(ostart), "n_same_side_neighbours": int(same_side.sum()),
+           "n_duplicate_points": n_dup_pts}
+    ok = len(ostart) == 0 and not same_side.any() and n_dup_pts == 0
+    where = _where(np.r_[pts[_face_rows(tets, order[ostart[:_MAX_WHERE]])].mean(axis=1),
+                         pts[_face_rows(tets, sa[same_side][:_MAX_WHERE])].mean(axis=1)]
+                   + centre) + dup_pt_where
+    del order
+    msg = ("every face in 1 or 2 tets" if ok else
+           f"{len(ostart)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
+           f"side, {n_dup_pts} repeated point coordinates")
+    p2 = PropertyResult("P2 conformity", ok, fig, msg, where[:_MAX_WHERE])
+    t_faces = time.perf_counter() - t1
+
+    # ---- P1: valid tets
+    t1 = time.perf_counter()
+    if m:
+        sign, vol, dih_rad, solid = _tet_geometry(pts, tets)
+    else:
+        sign, vol, dih_rad, solid = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)),
+                                     np.zeros((0, 4)))
+    bad = np.flatnonzero(sign <= 0)
+    del sign
+    # solid-angle sums per vertex (and per vertex and region): all P6 needs of the (m, 4) angles
+    multi = int((np.bincount(region) > 0).sum()) > 1
+    rmul = int(region.max()) + 1 if multi else 1
+    vsums = [_corner_sums_nb(tets, solid, region, 1, n)]
+    if multi:
+        vsums.append(_corner_sums_nb(tets, solid, region, rmul, n * rmul))
+    del solid
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
            "min_volume": float(vol.min()) if m else None,
            **_dihedral_stats(dih_rad)}
@@ -1198,29 +1231,9 @@ def verify(
         msg = f"{len(bad)} tets with non-positive volume, {len(dup_t)} duplicate tets"
     props["P1"] = PropertyResult("P1 valid tets", ok, fig, msg,
                                  _where(pts[tets[np.r_[bad, dup_t]]].mean(axis=1) + centre))
-
-    bslots = np.sort(bslots)
-    bfaces = _face_rows(tets, bslots)
-    bowner = bslots // 4
-    # duplicate coordinates
-    used = np.flatnonzero(np.bincount(tets.ravel(), minlength=n) > 0)
-    pu = pts[used]
-    po = np.lexsort(pu.T[::-1])
-    same_pt = (pu[po][1:] == pu[po][:-1]).all(axis=1)
-    n_dup_pts = int(same_pt.sum())
-    dup_pt_where = _where(pu[po][1:][same_pt] + centre) if n_dup_pts else []
-    fig = {"n_faces": nf, "n_internal_faces": len(sa), "n_surface_faces": len(bslots),
-           "n_faces_in_3_or_more_tets": len(ostart), "n_same_side_neighbours": int(same_side.sum()),
-           "n_duplicate_points": n_dup_pts}
-    ok = len(ostart) == 0 and not same_side.any() and n_dup_pts == 0
-    where = _where(np.r_[pts[_face_rows(tets, order[ostart[:_MAX_WHERE]])].mean(axis=1),
-                         pts[_face_rows(tets, sa[same_side][:_MAX_WHERE])].mean(axis=1)]
-                   + centre) + dup_pt_where
-    msg = ("every face in 1 or 2 tets" if ok else
-           f"{len(ostart)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
-           f"side, {n_dup_pts} repeated point coordinates")
-    props["P2"] = PropertyResult("P2 conformity", ok, fig, msg, where[:_MAX_WHERE])
-    times["P2 faces"] = time.perf_counter() - t1
+    props["P2"] = p2
+    times["P1 geometry"] = time.perf_counter() - t1 + (t1 - t0 - t_faces)   # with the setup
+    times["P2 faces"] = t_faces
     t1 = time.perf_counter()
 
     # ---- P3, P4, P12: sections
@@ -1232,9 +1245,9 @@ def verify(
     t1 = time.perf_counter()
 
     # ---- edges and manifoldness
-    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bslots, dih_rad, solid,
-                                   centre,
-                                   multi=int((np.bincount(region) > 0).sum()) > 1)
+    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bslots, dih_rad, vsums,
+                                   centre, multi=multi)
+    del dih_rad
     props["P5"], props["P6"] = p5, p6
     times["P5 P6 manifold"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -1494,7 +1507,7 @@ def _edge_codes(faces: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
-def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN001, ANN202
+def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN001, ANN202
                     centre, *,
                     multi):  # noqa: ANN001
     """P5 and P6 on the whole mesh and, with several regions, per region.
@@ -1505,7 +1518,9 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
     Only edges between two surface vertices can be on the surface; other edges are covered
     by the vertex test. Vertices: the solid angles of the tets at an interior vertex sum to
     4π (one closed star); a surface vertex has exactly one umbrella (connected fan of
-    surface faces) and solid angle sum < 4π.
+    surface faces) and solid angle sum < 4π. ``vsums``: the (sum, count) of the tets' solid
+    angles per vertex and, with several regions, per key ``vertex * (max region + 1) +
+    region`` (:func:`_corner_sums_nb`).
     """
     n = len(pts)
     bfaces = _face_rows(tets, bslots)
@@ -1546,7 +1561,7 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, solid,  # noqa: ANN0
         bcount = np.bincount(sk, minlength=nek)
         bad_e = epresent & ~(((bcount == 0) & (np.abs(esum - two_pi) <= tol))
                              | ((bcount == 2) & (esum < two_pi - tol)))
-        vsum, vcnt = _corner_sums_nb(tets, solid, region, rmul, nvk)
+        vsum, vcnt = vsums[0 if scope == "all" else 1]
         vpresent = vcnt > 0
         # umbrellas: nodes (surface face, corner) 3 f + c; linked through shared surface edges
         nF = len(sfaces)
