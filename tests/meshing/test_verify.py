@@ -467,12 +467,20 @@ def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
     mesh, _ = cylinder
     tets = mesh.tets.copy()
     tets[3] = tets[3][[1, 0, 2, 3]]                           # one inverted tet
-    ref = _tet_geometry_arrays(mesh.points, tets)
-    got = _tet_geometry(mesh.points, tets)
-    np.testing.assert_array_equal(got[0], ref[0])
+    region = np.where(np.arange(len(tets)) % 3 == 0, 2, 1)    # two regions, interleaved
+    sign, vol, dih, solid = _tet_geometry_arrays(mesh.points, tets)
+    got = _tet_geometry(mesh.points, tets, region)
+    np.testing.assert_array_equal(got[0], sign)
     assert got[0][3] == -1 and (np.delete(got[0], 3) == 1).all()
-    for a, b in zip(got[1:], ref[1:]):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[1], vol, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[2], dih, rtol=1e-12, atol=1e-12)
+    # solid angles summed per vertex, and per vertex and region (key vertex * 3 + region)
+    n = mesh.n_points
+    for (tot, cnt), key, nk in ((got[3][0], tets, n),
+                                (got[3][1], tets * 3 + region[:, None], 3 * n)):
+        np.testing.assert_allclose(tot, np.bincount(key.ravel(), solid.ravel(), nk), atol=1e-11)
+        np.testing.assert_array_equal(cnt, np.bincount(key.ravel(), minlength=nk))
+    assert len(_tet_geometry(mesh.points, tets, np.ones(len(tets), np.int64))[3]) == 1
 
 
 def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder):

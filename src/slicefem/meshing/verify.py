@@ -434,21 +434,6 @@ def _tet_hashes_nb(rank, tets, region):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _corner_sums_nb(tets, w, region, rmul, nk):  # noqa: ANN001, ANN202
-    """Sum of ``w[t, j]`` and count of corners per key ``tets[t, j] * rmul + region[t]``
-    (``region`` ignored when ``rmul == 1``)."""
-    tot = np.zeros(nk)
-    cnt = np.zeros(nk, np.int64)
-    for t in range(tets.shape[0]):
-        r = region[t] if rmul > 1 else 0
-        for j in range(4):
-            key = tets[t, j] * rmul + r
-            tot[key] += w[t, j]
-            cnt[key] += 1
-    return tot, cnt
-
-
-@numba.njit(cache=True, nogil=True)
 def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
     """The ``k0``-th and ``k1``-th smallest (0-based, ``k0 <= k1``) of non-negative finite
     floats: a histogram of the top bits of their IEEE patterns (ordered like the values),
@@ -638,12 +623,16 @@ def _differ_nb(sa, sb, label, shift):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _keyed_nb(key, mul, slots, div, label):  # noqa: ANN001, ANN202
-    """``key * mul + label[slots // div]`` in one pass."""
-    out = np.empty(len(key), np.int64)
+def _edge_sums_nb(key, mul, slots, label, w, nk):  # noqa: ANN001, ANN202
+    """Sum of ``w[slots]`` and count per key ``key * mul + label[slots // 6]`` (``label``
+    ignored when ``mul == 1``), in one pass."""
+    tot = np.zeros(nk)
+    cnt = np.zeros(nk, np.int64)
     for i in range(len(key)):
-        out[i] = key[i] * mul + label[slots[i] // div]
-    return out
+        k = key[i] * mul + (label[slots[i] // 6] if mul > 1 else 0)
+        tot[k] += w[slots[i]]
+        cnt[k] += 1
+    return tot, cnt
 
 
 def _face_rows(tets: NDArray[np.int64], slots: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -730,14 +719,19 @@ _VERTEX_EDGES = np.array([[0, 1, 2], [0, 3, 4], [1, 3, 5], [2, 4, 5]], dtype=np.
 
 
 @numba.njit(cache=True, nogil=True)
-def _geometry_kernel_nb(pts, tets, ef, ve):  # noqa: ANN001, ANN202
-    """Per tet: float orientation det, Shewchuk's permanent, 6 dihedral angles, 4 solid
-    angles. One fused loop."""
+def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul):  # noqa: ANN001, ANN202
+    """Per tet: float orientation det, Shewchuk's permanent, 6 dihedral angles; the sums
+    and counts of the 4 solid angles per vertex and, when ``rmul > 1``, per key
+    ``vertex * rmul + region``. One fused loop."""
     m = tets.shape[0]
     det = np.empty(m)
     perm = np.empty(m)
     dih = np.empty((m, 6))
-    solid = np.empty((m, 4))
+    nv = len(pts)
+    tot = np.zeros(nv)
+    cnt = np.zeros(nv, np.int64)
+    rtot = np.zeros(nv * rmul if rmul > 1 else 0)
+    rcnt = np.zeros(nv * rmul if rmul > 1 else 0, np.int64)
     n = np.empty((4, 3))
     for t in range(m):
         a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
@@ -772,32 +766,47 @@ def _geometry_kernel_nb(pts, tets, ef, ve):  # noqa: ANN001, ANN202
             cs = min(1.0, max(-1.0, cs))
             dih[t, k] = np.arccos(cs)
         for v in range(4):
-            solid[t, v] = dih[t, ve[v, 0]] + dih[t, ve[v, 1]] + dih[t, ve[v, 2]] - np.pi
-    return det, perm, dih, solid
+            sv = dih[t, ve[v, 0]] + dih[t, ve[v, 1]] + dih[t, ve[v, 2]] - np.pi
+            key = tets[t, v]
+            tot[key] += sv
+            cnt[key] += 1
+            if rmul > 1:
+                key = key * rmul + region[t]
+                rtot[key] += sv
+                rcnt[key] += 1
+    return det, perm, dih, tot, cnt, rtot, rcnt
 
 
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: ANN201
-                  max_exact: int = 20000):
+                  region: NDArray[np.int64] | None = None, max_exact: int = 20000):
     """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
-    (radians, at the 6 local edges) and solid angles (steradians, at the 4 corners).
+    (radians, at the 6 local edges) and the solid angles (steradians) of the tets' corners
+    summed per vertex and, with ``region`` of several ids, per vertex and region.
 
     Returns
     -------
     sign : (m,) int
     volume : (m,) float
     dihedral : (m, 6) float
-    solid : (m, 4) float
+    vsums : list of (sum, count) pairs
+        Per vertex ``(n,)``; with several regions also per key
+        ``vertex * (max region + 1) + region``.
     """
-    det, perm, dih, solid = _geometry_kernel_nb(np.ascontiguousarray(pts, np.float64),
-                                                np.ascontiguousarray(tets, np.int64),
-                                                _EDGE_FACES, _VERTEX_EDGES)
+    multi = region is not None and len(region) and int((np.bincount(region) > 0).sum()) > 1
+    rmul = int(region.max()) + 1 if multi else 1
+    det, perm, dih, tot, cnt, rtot, rcnt = _geometry_kernel_nb(
+        np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(tets, np.int64),
+        _EDGE_FACES, _VERTEX_EDGES,
+        np.ascontiguousarray(region if multi else np.zeros(len(tets), np.int64), np.int64),
+        rmul)
+    vsums = [(tot, cnt)] + ([(rtot, rcnt)] if multi else [])
     # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
     bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
     sign = np.sign(det).astype(np.int64)
     unsure = np.flatnonzero(np.abs(det) <= bound)
     for i in unsure[:max_exact]:
         sign[i] = _exact_orient(pts[tets[i]])
-    return sign, det / 6.0, dih, solid
+    return sign, det / 6.0, dih, vsums
 
 
 def _dihedral_stats(dih: NDArray[np.float64]) -> dict[str, float | None]:
@@ -1204,20 +1213,15 @@ def verify(
 
     # ---- P1: valid tets
     t1 = time.perf_counter()
+    # solid angles summed per vertex (and per vertex and region): all P6 needs of them
+    multi = int((np.bincount(region) > 0).sum()) > 1
     if m:
-        sign, vol, dih_rad, solid = _tet_geometry(pts, tets)
+        sign, vol, dih_rad, vsums = _tet_geometry(pts, tets, region)
     else:
-        sign, vol, dih_rad, solid = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)),
-                                     np.zeros((0, 4)))
+        sign, vol, dih_rad = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6))
+        vsums = [(np.zeros(n), np.zeros(n, np.int64))]
     bad = np.flatnonzero(sign <= 0)
     del sign
-    # solid-angle sums per vertex (and per vertex and region): all P6 needs of the (m, 4) angles
-    multi = int((np.bincount(region) > 0).sum()) > 1
-    rmul = int(region.max()) + 1 if multi else 1
-    vsums = [_corner_sums_nb(tets, solid, region, 1, n)]
-    if multi:
-        vsums.append(_corner_sums_nb(tets, solid, region, rmul, n * rmul))
-    del solid
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
            "min_volume": float(vol.min()) if m else None,
            **_dihedral_stats(dih_rad)}
@@ -1520,7 +1524,7 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN0
     4π (one closed star); a surface vertex has exactly one umbrella (connected fan of
     surface faces) and solid angle sum < 4π. ``vsums``: the (sum, count) of the tets' solid
     angles per vertex and, with several regions, per key ``vertex * (max region + 1) +
-    region`` (:func:`_corner_sums_nb`).
+    region`` (from :func:`_tet_geometry`).
     """
     n = len(pts)
     bfaces = _face_rows(tets, bslots)
@@ -1533,7 +1537,7 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN0
     slots, ecode = _edge_slots_nb(tets, TET_EDGES, cand, n)
     evals, einv, _, _, _ = _uniq(ecode)
     del ecode
-    wdih = dih.ravel()[slots]
+    wdih = dih.reshape(-1)
     sk_all = np.searchsorted(evals, _edge_codes(bfaces, n).ravel())
     two_pi, four_pi = 2.0 * np.pi, 4.0 * np.pi
     tol = 1e-6
@@ -1543,7 +1547,7 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN0
         if scope == "all":
             rmul = 1
             sfaces, sowner = bfaces, bowner
-            ekey, sk = einv, sk_all
+            sk = sk_all
             svk = bfaces.ravel()
         else:
             rmul = int(region.max()) + 1
@@ -1551,13 +1555,12 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN0
             sfaces = np.concatenate([bfaces, ifa, ifb])
             sowner = np.concatenate([bowner, sa[iface] // 4, sb[iface] // 4])
             rs = np.repeat(region[sowner], 3)
-            ekey = _keyed_nb(einv, rmul, slots, 6, region)
             sk = np.r_[sk_all, np.searchsorted(evals, _edge_codes(sfaces[len(bfaces):],
                                                                 n).ravel())] * rmul + rs
             svk = sfaces.ravel() * rmul + rs
         nek, nvk = len(evals) * rmul, n * rmul
-        esum = np.bincount(ekey, weights=wdih, minlength=nek)
-        epresent = np.bincount(ekey, minlength=nek) > 0
+        esum, ecnt = _edge_sums_nb(einv, rmul, slots, region, wdih, nek)
+        epresent = ecnt > 0
         bcount = np.bincount(sk, minlength=nek)
         bad_e = epresent & ~(((bcount == 0) & (np.abs(esum - two_pi) <= tol))
                              | ((bcount == 2) & (esum < two_pi - tol)))
