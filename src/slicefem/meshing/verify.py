@@ -1150,12 +1150,10 @@ def verify(
                                f"{tets.max()}]")
     if stack is None:
         atol0 = _default_atol(None, mesh)
-        zs = np.zeros(0)
         b = np.r_[mesh.points.min(axis=0), mesh.points.max(axis=0)] if n else np.zeros(6)
         region = np.asarray(mesh.region, np.int64)
     else:
         atol0 = _default_atol(stack, mesh)
-        zs = stack.z
         b = stack.bounds
         region = _stack_regions(mesh, stack)
     atol = atol0 if atol is None else float(atol)
@@ -1242,8 +1240,8 @@ def verify(
 
     # ---- P3, P4, P12: sections
     if stack is not None:
-        p3, p4, p12 = _check_sections(pts, tets, region, stack, centre, bfaces, bowner, atol,
-                                      patol, rtol, allow_terraces)
+        p3, p4, p12, (lo, hi) = _check_sections(pts, tets, region, stack, centre, bfaces,
+                                                bowner, atol, patol, rtol, allow_terraces)
         props["P3"], props["P4"] = p3, p4
     times["P3 P4 P12 sections"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -1290,14 +1288,14 @@ def verify(
     if stack is not None:
         props["P10"] = _check_volume(vol, region, stack, volume_band)
 
-    # ---- P11 no straddling
-    lo, hi = _straddled_range(pts, tets, zs, patol)
-    strad = np.flatnonzero(hi > lo)
-    fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
-    ok = len(strad) == 0
-    msg = ("every tet lies within one slab" if ok else
-           f"{len(strad)} tets ({100 * fig['fraction']:.1f}%) straddle a slice plane")
+    # ---- P11 no straddling (the slice ranges of the tets from the sections)
     if stack is not None:
+        strad = np.flatnonzero(hi > lo)
+        del lo, hi
+        fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
+        ok = len(strad) == 0
+        msg = ("every tet lies within one slab" if ok else
+               f"{len(strad)} tets ({100 * fig['fraction']:.1f}%) straddle a slice plane")
         props["P11"] = PropertyResult("P11 no straddling", ok, fig, msg,
                                       _where(pts[tets[strad]].mean(axis=1) + centre))
         props["P12"] = p12
@@ -1333,7 +1331,7 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner,  # noqa: A
     n_lab = stack.n_regions
     union_mode = int((np.bincount(region) > 0).sum()) == 1 and n_lab > 1
     reg_used = np.ones_like(region) if union_mode else region
-    tri, reg, sl, fv_in, dup, _ = _section_triangles(pts, tets, reg_used, zs, patol)
+    tri, reg, sl, fv_in, dup, strad = _section_triangles(pts, tets, reg_used, zs, patol)
     n_in = len(fv_in)
     nr = int(max(reg.max(initial=0), n_lab)) + 1
     key = sl * nr + reg
@@ -1450,7 +1448,7 @@ def _check_sections(pts, tets, region, stack, centre, bfaces, bowner,  # noqa: A
     if len(dup):
         where12 += _where(pts[tets[dup // 4]].mean(axis=1) + centre)
     p12 = PropertyResult("P12 materials", ok12, fig12, msg12, where12[:_MAX_WHERE])
-    return p3, p4, p12
+    return p3, p4, p12, strad
 
 
 def _terraces(pts, bfaces, bowner, stack, atol, off):  # noqa: ANN001, ANN202
