@@ -81,6 +81,17 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
     return stack
 
 
+def _numbers(text: str, n: int, what: str) -> tuple[float, ...]:
+    """``n`` comma-separated floats, or an InputError saying ``what`` they must be."""
+    try:
+        vals = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != n:
+        raise InputError(f"{what}; got {text!r}")
+    return vals
+
+
 def parse_box(text: str) -> tuple[float, ...]:
     """``"xmin,ymin,zmin,xmax,ymax,zmax"`` → a tuple of 6 floats.
 
@@ -88,13 +99,7 @@ def parse_box(text: str) -> tuple[float, ...]:
     ------
     InputError
     """
-    try:
-        vals = tuple(float(v) for v in str(text).split(","))
-    except ValueError as err:
-        raise InputError(f"box must be 6 numbers xmin,ymin,zmin,xmax,ymax,zmax; got {text!r}") from err
-    if len(vals) != 6:
-        raise InputError(f"box must be 6 numbers xmin,ymin,zmin,xmax,ymax,zmax; got {len(vals)}")
-    return vals
+    return _numbers(text, 6, "box must be 6 numbers xmin,ymin,zmin,xmax,ymax,zmax")
 
 
 def parse_z_range(text: str) -> tuple[float, float]:
@@ -104,13 +109,11 @@ def parse_z_range(text: str) -> tuple[float, float]:
     ------
     InputError
     """
-    try:
-        vals = tuple(float(v) for v in str(text).split(","))
-    except ValueError as err:
-        raise InputError(f"z-range must be 2 numbers zmin,zmax; got {text!r}") from err
-    if len(vals) != 2 or not vals[0] <= vals[1]:
-        raise InputError(f"z-range must be 2 numbers zmin,zmax with zmin <= zmax; got {text!r}")
-    return vals  # type: ignore[return-value]
+    what = "z-range must be 2 numbers zmin,zmax with zmin <= zmax"
+    lo, hi = _numbers(text, 2, what)
+    if not lo <= hi:
+        raise InputError(f"{what}; got {text!r}")
+    return lo, hi
 
 
 def parse_merge(text: str) -> dict[str, str]:
