@@ -328,6 +328,7 @@ def reconstruct(
     classes: list[SliceClasses | None] = [None] * stack.n_slices
     rounds = 0
     sliver_rounds = 0
+    backup = None  # slice points, slab tets and classes before the last sliver round
     t_classify = 0.0
     bar = None
     if progress:
@@ -343,6 +344,7 @@ def reconstruct(
                 bar.update(1)
         tc = time.perf_counter()
         changed = set()
+        conflict = None
         for k in range(stack.n_slices):
             if classes[k] is not None and not ({k - 1, k} & dirty):
                 continue
@@ -360,19 +362,32 @@ def reconstruct(
             if len(faces) == 2:
                 other = np.sort(np.unique(_tri_key_sorted(faces[1], nk)))
                 if not np.array_equal(other, C.tri_key):
-                    raise MeshingError(
-                        f"slice {k} (z={z[k]:g}): the slabs below and above disagree on the "
-                        "slice triangulation")
+                    conflict = k
+                    break
             classes[k] = C
             if len(C.missing):
                 S[k] = _split_edges(S[k], C.missing)
                 changed.add(k)
                 classes[k] = None
+        if conflict is not None:
+            if backup is None:
+                raise MeshingError(f"slice {conflict} (z={z[conflict]:g}): the slabs below "
+                                   "and above disagree on the slice triangulation")
+            # The sliver Steiner points changed how a neighbour slice's cocircular points
+            # are triangulated in one of its slabs: go back to the state before them.
+            S[:], slab_tets[:], classes[:] = backup
+            backup, changed = None, set()
+            sliver_rounds = MAX_SLIVER_ROUNDS
+            report["sliver_steiner_points"] = "withdrawn: they made two slabs disagree"
+        backup = None
         if not changed and sliver_rounds < MAX_SLIVER_ROUNDS:
+            backup = (list(S), list(slab_tets), list(classes))
             changed = _break_slivers(S, z, slab_tets, classes)
             sliver_rounds += 1
             for k in changed:
                 classes[k] = None
+            if not changed:
+                backup = None
         t_classify += time.perf_counter() - tc
         if not changed:
             break
