@@ -1030,19 +1030,19 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
     oq = np.argsort(pq_p, kind="stable")
     pq_p, pq_q = pq_p[oq], pq_q[oq]
 
-    def edges_of(ps: list[int]) -> set[int]:
+    def of(keys: NDArray[np.int64], vals: NDArray[np.int64], ps: list[int]) -> set[int]:
+        """``vals`` of the rows whose (sorted) ``keys`` are in ``ps``."""
         out: set[int] = set()
         for p in ps:
-            i, j = np.searchsorted(pe_p, [p, p + 1])
-            out.update(int(x) for x in pe_e[i:j])
+            i, j = np.searchsorted(keys, [p, p + 1])
+            out.update(int(x) for x in vals[i:j])
         return out
 
+    def edges_of(ps: list[int]) -> set[int]:
+        return of(pe_p, pe_e, ps)
+
     def quads_of(ps: list[int]) -> set[int]:
-        out: set[int] = set()
-        for p in ps:
-            i, j = np.searchsorted(pq_p, [p, p + 1])
-            out.update(int(x) for x in pq_q[i:j])
-        return out
+        return of(pq_p, pq_q, ps)
 
     def edge_cost(e: int) -> int:
         c = cyc(e)
