@@ -233,19 +233,6 @@ def test_tolerance_needs_stack():
         improve(mesh, tolerance=0.01)
 
 
-def test_simplify_stack_deviation_within_tolerance():
-    from slicefem.meshing.improve import simplify_stack
-
-    z = [0.0, 1.0]
-    fine = [[_circle(5.0, 2000)], [_circle(5.0, 2000)]]
-    stack = ContourStack.from_arrays(z, fine)
-    new, dev = simplify_stack(stack, 0.01)
-    n_new = len(new.slices[0].loops[0])
-    # A chord of a circle of radius R deviates by R (1 - cos(pi/n)) <= tol.
-    assert n_new < 200 and dev <= 0.01
-    assert 5.0 * (1 - np.cos(np.pi / n_new)) <= 0.01 + 1e-12
-
-
 # ---------------------------------------------------------------------------- CLI
 def test_cli_improve_round_trip(tmp_path, capsys):
     from slicefem.cli import main

@@ -16,7 +16,8 @@ from scipy.sparse.csgraph import connected_components
 
 from slicefem.contours import ContourStack
 from slicefem.mesh import TET_FACES
-from slicefem.meshing.reconstruct import reconstruct, simplified
+from slicefem.meshing.reconstruct import reconstruct
+from slicefem.meshing.resample import resampled
 
 
 def circle(r=1.0, n=32, cx=0.0, cy=0.0, phase=0.0):
@@ -266,15 +267,15 @@ def test_verification_failure_raises(monkeypatch):
         reconstruct(st)
 
 
-def test_tolerance_simplifies_within_bound():
+def test_tolerance_resamples_within_bound():
     z = np.linspace(0, 1, 4)
     st = ContourStack.from_arrays(z, [[circle(1.0, 400)] for _ in z])
-    ref, achieved = simplified(st, 0.01)
-    r = check(st, tolerance=0.01, reference=ref)  # exact w.r.t. the simplified contours
-    assert r.report["tolerance"]["achieved"] == achieved
+    ref, res = resampled(st, 0.01)
+    r = check(st, tolerance=0.01, reference=ref)  # exact w.r.t. the resampled contours
     tol = r.report["tolerance"]
-    assert 0 < tol["achieved"] <= 0.01
-    assert tol["simplified_points"] < st.n_points / 3
+    assert tol["deviation"] == res["deviation"]
+    assert 0 < tol["deviation"] <= 0.01
+    assert tol["resampled_points"] < st.n_points / 3
 
 
 def test_rejects_a_single_slice():

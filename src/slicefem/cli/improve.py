@@ -21,8 +21,9 @@ EPILOG = """examples:
 The boundary surface and every material interface keep their points (points may be added
 on them), every face in a slice plane stays in it, so the sections at the slices stay
 exact; with --contours every result is checked (`slicefem check`) and one that fails is
-refused. --tolerance lets the contours move by up to T (they are simplified and
-reconstructed first); the achieved deviation is reported. --merge/--voids/--z-range/--box
+refused. --tolerance lets the contours move by up to T: they are resampled towards the
+slice spacing (sharp corners kept) and reconstructed first, the result is checked against
+the resampled contours, and the measured deviation from the input is reported. --merge/--voids/--z-range/--box
 select from --contours what the mesh was made of (as for `slicefem reconstruct`).
 Size: BASE, or ';'-separated BASE, point:x,y,z:SIZE[:RADIUS[:GRADING]],
 plane:nx,ny,nz,d:SIZE[...], region:LABEL:SIZE.
@@ -45,7 +46,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-dihedral", type=float, default=12.0, metavar="D",
                    help="dihedral angle to aim at, degrees (default 12)")
     p.add_argument("--tolerance", type=float, metavar="T",
-                   help="allow the contours to move by up to T (needs --contours)")
+                   help="allow the contours to move by up to T: resampled towards the slice "
+                   "spacing first (needs --contours)")
     p.add_argument("--size", metavar="SPEC", help="size field (see below)")
     p.add_argument("--mesher", choices=("auto", "gmsh", "hxt", "tetgen"), default="auto",
                    help="volume mesher between the kept facets (default auto)")
@@ -58,6 +60,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from slicefem._atomic import atomic_path
+    from slicefem.cli.reconstruct import check_tolerance
     from slicefem.io.mesh import read_mesh, write_mesh
     from slicefem.meshing.improve import improve
     from slicefem.meshing.patches import boundary_patches
@@ -72,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         stack = selected(read_contours(args.contours, labels=args.labels), args)
     if args.tolerance is not None and stack is None:
         raise InputError("--tolerance needs --contours")
+    check_tolerance(args.tolerance)
     bar = _progress()
     try:
         out, rep = improve(mesh, stack, min_dihedral=args.min_dihedral, tolerance=args.tolerance,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -22,8 +23,10 @@ EPILOG = """examples:
 The mesh carries cell data `region` (1-based label ids, names in the field data and the
 report), `slab` and `layer`. The mesh is verified (P1-P12, see `slicefem check --help`)
 before it is written; a failing property writes no mesh and exits 1.
---tolerance T simplifies every contour within T first (exactness then refers to the
-simplified contours; the report gives the achieved distance).
+--tolerance T resamples every contour first, its vertices spaced towards the slice
+spacing (the best element shapes) with every contour within T of the input and sharp
+corners kept; exactness then refers to the resampled contours, and the report gives the
+measured deviation from the input (symmetric Hausdorff distance, per label).
 exit status: 0 written, 1 verification failed, 2 bad input.
 """
 
@@ -37,7 +40,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    "volumes, name=value pairs")
     add_select_args(p)
     p.add_argument("--tolerance", type=float, metavar="T",
-                   help="simplify contours within distance T (speed against exactness)")
+                   help="resample the contours towards the slice spacing, each within distance T "
+                   "of the input (fewer points, better shapes; the deviation is reported)")
     p.add_argument("--size", type=float, metavar="H",
                    help="interior point spacing (default max(slice spacing, contour spacing))")
     p.add_argument("--report", metavar="R.json", help="write the JSON report here")
@@ -77,8 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from slicefem.io import read_contours, write_mesh
     from slicefem.meshing.reconstruct import reconstruct
 
-    if args.tolerance is not None and not args.tolerance >= 0:
-        raise InputError(f"--tolerance must be >= 0; got {args.tolerance}")
+    check_tolerance(args.tolerance)
     if args.size is not None and not args.size > 0:
         raise InputError(f"--size must be positive; got {args.size}")
     stack = selected(read_contours(args.input, labels=args.labels), args)
@@ -116,15 +119,27 @@ def run(args: argparse.Namespace) -> int:
         "  time      " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()),
     ]
     if "tolerance" in report:
-        tol = report["tolerance"]
-        lines.append(f"  tolerance {tol['requested']:g} requested, {tol['achieved']:.3g} "
-                     f"achieved ({tol['input_points']} -> {tol['simplified_points']} points)")
+        lines.append("  " + tolerance_line(report["tolerance"]))
     if verification is not None and hasattr(verification, "summary"):
         lines.append(verification.summary())
     elif args.no_verify:
         lines.append("  verification skipped (--no-verify)")
     print("\n".join(lines))  # noqa: T201
     return 0
+
+
+def check_tolerance(tolerance: float | None) -> None:
+    """``--tolerance`` must be a positive finite distance (when given)."""
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"--tolerance must be a positive finite distance; got {tolerance}")
+
+
+def tolerance_line(res: dict) -> str:
+    """One line on a resampling: tolerance, measured deviation (per label), points."""
+    per = ", ".join(f"{lab} {d:.3g}" for lab, d in res["deviation_per_label"].items())
+    return (f"tolerance {res['tolerance']:g}: contours resampled, {res['input_points']} -> "
+            f"{res['resampled_points']} points, deviation from the input {res['deviation']:.3g} "
+            f"({per}); exactness refers to the resampled contours")
 
 
 def _jsonable(x):  # noqa: ANN001, ANN202

@@ -45,6 +45,7 @@ from slicefem._errors import InputError, MeshingError
 from slicefem.mesh import TET_FACES, TetMesh, tet_volumes
 from slicefem.meshing.quality import (min_dihedral_arrays, quality_summary, tet_quality,
                                       tet_quality_arrays)
+from slicefem.meshing.resample import resampled
 from slicefem.meshing.sizing import SizeField, parse_size
 
 __all__ = [
@@ -53,7 +54,6 @@ __all__ = [
     "geometric_bound",
     "improve",
     "kept_geometry",
-    "simplify_stack",
     "slice_planes",
 ]
 
@@ -81,7 +81,11 @@ class ImproveReport:
     verification : dict or None
         ``VerificationReport.to_dict()`` of the result when a stack was given.
     deviation : float or None
-        With a tolerance: the largest distance of the simplified contours from the input.
+        With a tolerance: the measured largest distance (symmetric Hausdorff) of the
+        resampled contours from the input.
+    resampling : dict or None
+        With a tolerance: the report of :func:`slicefem.meshing.resample.resampled`
+        (deviation per label, points before and after, ...).
     targets : dict
         ``min_dihedral`` and ``p1_dihedral`` asked for, and whether they were reached.
     time_s : float
@@ -94,6 +98,7 @@ class ImproveReport:
     bound: dict[str, Any] = field(default_factory=dict)
     verification: dict[str, Any] | None = None
     deviation: float | None = None
+    resampling: dict[str, Any] | None = None
     targets: dict[str, Any] = field(default_factory=dict)
     time_s: float = 0.0
 
@@ -102,6 +107,7 @@ class ImproveReport:
         return {"before": self.before, "after": self.after, "steps": self.steps,
                 "geometry": self.geometry, "bound": self.bound,
                 "verification": self.verification, "deviation": self.deviation,
+                "resampling": self.resampling,
                 "targets": self.targets, "time_s": self.time_s}
 
     def summary(self) -> str:
@@ -134,8 +140,12 @@ class ImproveReport:
                          f" edges < 10 deg), radius ratio <= {b['radius_ratio']:.4f}")
         if self.verification is not None:
             lines.append(f"verification: {'PASSED' if self.verification['passed'] else 'FAILED'}")
-        if self.deviation is not None:
-            lines.append(f"tolerance: contours moved by at most {self.deviation:.4g}")
+        if self.resampling is not None:
+            r = self.resampling
+            per = ", ".join(f"{lab} {d:.3g}" for lab, d in r["deviation_per_label"].items())
+            lines.append(f"tolerance {r['tolerance']:.4g}: contours resampled ({r['input_points']}"
+                         f" -> {r['resampled_points']} points), deviation from the input "
+                         f"{r['deviation']:.4g} ({per}); checked against the resampled contours")
         return "\n".join(lines)
 
 
@@ -953,67 +963,6 @@ def _movable(old: TetMesh, new: TetMesh, planes: NDArray[np.float64]
     return fixed, planar
 
 
-# ---------------------------------------------------------------------------- tolerance
-def simplify_stack(stack: Any, tolerance: float, *, min_points: int = 8) -> tuple[Any, float]:
-    """Contours simplified within ``tolerance`` (Douglas–Peucker), towards fewer, longer
-    edges; the achieved largest deviation is measured.
-
-    Parameters
-    ----------
-    stack : ContourStack
-    tolerance : float
-        The largest distance any contour may move.
-    min_points : int, default: 8
-
-    Returns
-    -------
-    (ContourStack, float)
-        The new stack and the largest Hausdorff distance between an old and a new
-        contour (``<= tolerance``).
-    """
-    import shapely
-
-    from slicefem.contours import ContourStack
-
-    if not tolerance > 0:
-        raise InputError(f"tolerance must be positive; got {tolerance}")
-    t = float(tolerance)
-    for _ in range(6):
-        contours, dev = [], 0.0
-        for s in stack.slices:
-            loops = []
-            for loop in s.loops:
-                ring = shapely.LinearRing(loop)
-                simp = shapely.simplify(ring, t, preserve_topology=True)
-                xy = np.asarray(simp.coords)[:-1]
-                if len(xy) < min_points:
-                    xy = loop[np.linspace(0, len(loop), min(min_points, len(loop)),
-                                          endpoint=False).astype(int)]
-                dev = max(dev, float(shapely.hausdorff_distance(shapely.LinearRing(xy), ring,
-                                                               densify=0.05)))
-                loops.append(xy)
-            contours.append(loops)
-        try:
-            new = ContourStack.from_arrays(stack.z, contours, _loop_labels(stack),
-                                           units=stack.units, label_order=list(stack.labels),
-                                           source=f"{stack.source} simplified {t:g}" if getattr(stack, "source", None) else None)
-        except ValueError:
-            t /= 2
-            continue
-        if dev <= tolerance * (1 + 1e-9):
-            return new, dev
-        t /= 2
-    return stack, 0.0
-
-
-def _loop_labels(stack: Any) -> list[list[str]]:
-    """The label of each loop as :meth:`ContourStack.from_arrays` takes it."""
-    out = []
-    for s in stack.slices:
-        out.append([str(x) for x in s.labels])
-    return out
-
-
 # ---------------------------------------------------------------------------- driver
 def _step_stats(m: TetMesh) -> dict[str, float]:
     q = tet_quality(m)
@@ -1048,9 +997,10 @@ def improve(
     min_dihedral : float, default: 12
         The dihedral angle (degrees) the meshers aim at.
     tolerance : float, optional
-        Allow the contours to move by up to this distance: they are simplified
-        (:func:`simplify_stack`), reconstructed, then improved with that geometry kept.
-        Needs ``stack``. The achieved deviation is in the report.
+        Allow the contours to move by up to this distance: they are resampled towards
+        the slice spacing (:func:`slicefem.meshing.resample.resampled`), reconstructed,
+        then improved with that geometry kept, and every result is checked against the
+        resampled contours. Needs ``stack``. The measured deviation is in the report.
     size : float, str or SizeField, optional
         Wanted edge length (see :func:`slicefem.meshing.sizing.parse_size`).
     max_steps : int, default: 4
@@ -1075,14 +1025,15 @@ def improve(
     Raises
     ------
     InputError
-        If ``tolerance`` is given without ``stack``, or ``mesher`` is unknown.
+        If ``tolerance`` is given without ``stack`` or is not a positive finite
+        distance, or ``mesher`` is unknown.
     """
     t_start = time.perf_counter()
     if mesher not in ("auto", "gmsh", "hxt", "tetgen"):
         raise InputError(f"mesher must be 'auto', 'gmsh', 'hxt' or 'tetgen'; got {mesher!r}")
     names = {v: k for k, v in mesh.region_names.items()}
     size = parse_size(size, names)
-    deviation = None
+    deviation = resampling = None
     before = quality_summary(mesh)
     original = mesh
     if tolerance is not None:
@@ -1090,7 +1041,8 @@ def improve(
             raise InputError("a tolerance needs the contour stack (--contours)")
         reconstruct = importlib.import_module("slicefem.meshing.reconstruct").reconstruct
 
-        stack, deviation = simplify_stack(stack, tolerance)
+        stack, resampling = resampled(stack, tolerance)
+        deviation = resampling["deviation"]
         if progress:
             progress("reconstruct")
         mesh = reconstruct(stack, verify=False).mesh  # every result is verified below
@@ -1227,7 +1179,7 @@ def improve(
     after = quality_summary(current)
     report = ImproveReport(
         before=before, after=after, steps=steps, geometry=g or {}, bound=geometric_bound(current, planes),
-        verification=verification, deviation=deviation,
+        verification=verification, deviation=deviation, resampling=resampling,
         targets={"min_dihedral": min_dihedral, "p1_dihedral": 25.0,
                  "reached": bool(after["min_dihedral"]["min"] >= min_dihedral
                                  and after["min_dihedral"]["p1"] >= 25.0)},

@@ -62,8 +62,9 @@ from slicefem.meshing._repair import (
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._subdivide import cross_edges, pieces, pieces3
+from slicefem.meshing.resample import resampled
 
-__all__ = ["Reconstruction", "reconstruct", "simplified"]
+__all__ = ["Reconstruction", "reconstruct"]
 
 #: Overlap threshold of link L2 (fraction of the smaller blob's area).
 OVERLAP_FRACTION = 0.01
@@ -93,43 +94,6 @@ class Reconstruction:
     mesh: TetMesh
     report: dict[str, Any] = field(default_factory=dict)
     verification: Any = None
-
-
-# ---------------------------------------------------------------------------- tolerance
-def simplified(stack: ContourStack, tolerance: float) -> tuple[ContourStack, float]:
-    """Contours simplified (Douglas–Peucker, validity kept) within ``tolerance``.
-
-    Returns
-    -------
-    stack : ContourStack
-    achieved : float
-        Largest Hausdorff distance between an input contour and its simplification.
-    """
-    z, loops, labels = [], [], []
-    achieved = 0.0
-    for s in stack.slices:
-        out = []
-        for lp in s.loops:
-            ring = shapely.LinearRing(lp)
-            q, dist, tol = lp, 0.0, float(tolerance)
-            for _ in range(8):  # the topology-preserving simplifier may overshoot a little
-                simp = shapely.simplify(shapely.Polygon(lp), tol, preserve_topology=True)
-                cand = np.asarray(simp.exterior.coords)[:-1] if not simp.is_empty else lp
-                if len(cand) < 3:
-                    break
-                d = float(shapely.hausdorff_distance(ring, shapely.LinearRing(cand)))
-                if d <= tolerance:
-                    q, dist = cand, d
-                    break
-                tol *= 0.8
-            achieved = max(achieved, dist)
-            out.append(q)
-        z.append(s.z)
-        loops.append(out)
-        labels.append(list(s.labels))
-    new = ContourStack.from_arrays(z, loops, labels, units=stack.units,
-                                   label_order=stack.labels, source=stack.source)
-    return new, achieved
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -259,8 +223,10 @@ def reconstruct(
     stack : ContourStack
         At least two slices.
     tolerance : float, optional
-        Simplify the contours first (max distance to the input); exactness then refers
-        to the simplified contours (the report says so and gives the achieved distance).
+        Resample the contours first towards the slice spacing, each within this
+        distance of the input (:func:`slicefem.meshing.resample.resampled`); exactness
+        and verification then refer to the resampled contours, and the report's
+        ``tolerance`` entry gives the measured deviation from the input.
     size : float, optional
         Interior point spacing; default max(local slab height, median contour edge).
     levels : "auto" or 2
@@ -284,7 +250,7 @@ def reconstruct(
     Raises
     ------
     InputError
-        Fewer than two slices.
+        Fewer than two slices, or a tolerance that is not a positive finite distance.
     MeshingError
         A slab triangulation that cannot be made to contain the contours.
     VerificationError
@@ -307,13 +273,9 @@ def reconstruct(
     times: dict[str, float] = {}
     report: dict[str, Any] = {}
     t0 = time.perf_counter()
-    input_stack = stack
-    if tolerance is not None and tolerance > 0:
-        stack, achieved = simplified(stack, float(tolerance))
-        report["tolerance"] = {"requested": float(tolerance), "achieved": achieved,
-                               "input_points": input_stack.n_points,
-                               "simplified_points": stack.n_points,
-                               "note": "exactness refers to the simplified contours"}
+    if tolerance is not None:
+        stack, res = resampled(stack, tolerance)
+        report["tolerance"] = {**res, "note": "exactness refers to the resampled contours"}
     z = stack.z
     R = stack.n_regions
     S = slice_point_sets(stack, size=size)
