@@ -61,11 +61,17 @@ PINCHED = [(4, "scaled", 2), (9, "rotated", 2), (4, "shifted", 2), (2, "scaled",
 # Full-size stacks that still fail (observed on the tree of the commit that last touched
 # this list), with what verify() reported.
 STILL_FAILING = {
-    (6, "scaled", 3): "P6: 3 region-surface vertices at the 2/3 planes of slabs 1 and 2 "
-                      "(three layers) left pinched by the middle-layer search",
-    (17, "scaled", 3): "P6: 3 region-surface vertices at the 1/3 or 2/3 planes of slabs 1, 3, "
-                       "4 (three layers) left pinched by the middle-layer search",
+    (6, "scaled", 3): "P6: 1 region-surface vertex at the 2/3 plane of slab 2: parent "
+                      "(379, 423 | 492, 851) has fixed pieces dentin below and enamel "
+                      "above, and lies in the ring of (379, 492) (dentin below, void above: "
+                      "its middle piece must be enamel) and in the ring of (423, 851) (pulp "
+                      "below, enamel above: its middle piece must be dentin); one middle "
+                      "layer cannot do both",
 }
+# Full-size stacks where the greedy middle-layer search alone left a region-surface pinch
+# at the 1/3 or 2/3 plane: a ring's fix breaks a neighbouring ring, which its own best
+# move then repairs (lookahead)
+LOOKAHEAD = [(17, "scaled", 3)]
 
 
 @pytest.mark.parametrize(("seed", "inner", "labels"), PINCHED)
@@ -100,6 +106,17 @@ def test_full_size_stacks_still_failing(seed, inner, labels):
     stack = nested_random_stack(seed, inner, labels)
     _, rep = _verified(stack)
     assert rep.passed, rep.summary()
+
+
+@pytest.mark.parametrize(("seed", "inner", "labels"), LOOKAHEAD)
+def test_middle_layer_lookahead_clears_pinches(seed, inner, labels):
+    stack = nested_random_stack(seed, inner, labels)
+    r, rep = _verified(stack)
+    assert rep.passed, rep.summary()
+    assert 3 in [p["layers"] for p in r.report["per_slab"]]
+    # every pinch of the two-layer mesh is a cut vertex, and three layers clear them all
+    _, two = _verified(stack, levels=2)
+    assert two["P6"].figures["per_region_non_manifold_vertices"] > 0
 
 
 def test_generator_is_deterministic_and_nested():

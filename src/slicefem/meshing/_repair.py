@@ -970,7 +970,14 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
     never in a blocked level): the whole ring to one level, or one piece to another level,
     chosen greedily by the excess they leave at the rings and mid faces they touch (ring
     runs of the middle pieces, the links at 1/3 and at 2/3, the four pieces around each
-    mixed-face edge at both planes).
+    mixed-face edge at both planes). Where no such move lowers the excess (a ring whose
+    fix breaks a neighbouring ring that shares a parent), a move that clears the ring is
+    combined with the best move at each ring it breaks (one step of lookahead), and taken
+    if the whole change lowers the excess.
+
+    A middle layer cannot always exist: a parent whose fixed lower and upper pieces lie
+    in two rings that need its middle piece at two different levels (pulp below and
+    enamel above in one ring, dentin below and void above in the other) is left broken.
 
     Parameters
     ----------
@@ -1082,37 +1089,77 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
             if total < best[0]:
                 best = (total, lev)
         mid[ps] = old if best[1] is None else np.clip(best[1], dmin[ps], dmax[ps])
+
+    def trials_for(c: list[int], frozen: set[int]) -> list[dict[int, int]]:
+        """The whole ring to one level, or one piece to another level (``frozen``
+        pieces kept as they are)."""
+        free_c = [p for p in c if p not in frozen]
+        out = [{p: int(min(max(lev, dmin[p]), dmax[p])) for p in free_c} for lev in range(R + 1)]
+        out += [{p: lev} for p in free_c for lev in range(int(dmin[p]), int(dmax[p]) + 1)
+                if lev != mid[p]]
+        return [tr for tr in out if any(mid[p] != lev for p, lev in tr.items())]
+
+    def best_move(c: list[int], frozen: set[int]) -> tuple[int, dict[int, int] | None]:
+        """The trial that leaves the smallest cost around ``c`` (None: none lowers it)."""
+        best = (cost(c), None)
+        for tr in trials_for(c, frozen):
+            old = {p: int(mid[p]) for p in tr}
+            for p, lev in tr.items():
+                mid[p] = lev
+            total = cost(c)
+            if total < best[0]:
+                best = (total, tr)
+            for p, lev in old.items():
+                mid[p] = lev
+        return best
+
+    def lookahead(e: int) -> dict[int, int] | None:
+        """A move that clears ring ``e`` at the price of rings it breaks, each then given
+        its best move with the first move's pieces kept: the combined change with the
+        smallest cost, if it lowers the cost of everything it touches."""
+        c = cyc(e)
+        best: tuple[int, dict[int, int] | None] = (0, None)
+        for tr in trials_for(c, set()):
+            old = {p: int(mid[p]) for p in tr}
+            for p, lev in tr.items():
+                mid[p] = lev
+            if edge_cost(e) == 0:
+                frozen = set(tr)
+                for e2 in sorted(edges_of(list(tr)) - {e}):
+                    if edge_cost(e2) == 0:
+                        continue
+                    _, tr2 = best_move(cyc(e2), frozen)
+                    for p, lev in (tr2 or {}).items():
+                        old.setdefault(p, int(mid[p]))
+                        mid[p] = lev
+                    frozen |= set(tr2 or {})
+                scope = list(old)
+                change = {p: int(mid[p]) for p in scope}
+                after = cost(scope)
+                for p, lev in old.items():
+                    mid[p] = lev
+                gain = after - cost(scope)
+                if gain < best[0]:
+                    best = (gain, change)
+            for p, lev in old.items():
+                mid[p] = lev
+        return best[1]
+
     todo = [e for e in bad if edge_cost(e) > 0]
     moves = 0
     while todo and moves < max_moves:
         e = todo.pop(0)
         if edge_cost(e) == 0:
             continue
-        c = cyc(e)
-        old = {p: int(mid[p]) for p in c}
-        base = cost(c)
-        best = (base, None)
-        trials: list[dict[int, int]] = []
-        for lev in range(R + 1):
-            trials.append({p: int(min(max(lev, dmin[p]), dmax[p])) for p in c})
-        for p in c:
-            for lev in range(int(dmin[p]), int(dmax[p]) + 1):
-                if lev != old[p]:
-                    trials.append({p: lev})
-        for tr in trials:
-            for p, lev in tr.items():
-                mid[p] = lev
-            total = cost(c)
-            if total < best[0]:
-                best = (total, tr)
-            for p in tr:
-                mid[p] = old[p]
+        _, move = best_move(cyc(e), set())
+        if move is None:
+            move = lookahead(e)
         moves += 1
-        if best[1] is None:
+        if move is None:
             continue
-        for p, lev in best[1].items():
+        for p, lev in move.items():
             mid[p] = lev
-        for e2 in edges_of(list(best[1])):
+        for e2 in edges_of(list(move)):
             if e2 not in todo and edge_cost(e2) > 0:
                 todo.append(e2)
         if edge_cost(e) > 0 and e not in todo:
