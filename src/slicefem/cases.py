@@ -25,6 +25,8 @@ name                       what it stresses
                            cocircular points everywhere
 ``lattice_mask``           marching-squares contours of a label volume with a non-binary
                            voxel size (as from a CT): near-degenerate, not exactly degenerate
+``lattice_shift``          marching-squares diamonds moving diagonally by 3 voxels per slice:
+                           equal parallel contour edges one above the other (rectangles)
 ``fine_contours``          2,000-point contours (the quadratic slab case without interior
                            points)
 ``thin_slices``            slices 0.001 × the diameter apart
@@ -329,6 +331,26 @@ def _lattice_mask(seed: int = 4, size: int = 20, n_slices: int = 8,
                                     source="case:lattice_mask")
 
 
+def _lattice_shift(r: float = 5.0, step: int = 3, n_slices: int = 4, pixel: float = 0.4785156,
+                   spacing: float = 1.5, centre: tuple[int, int] = (19, 7)) -> ContourStack:
+    from slicefem.io.volumes import contours_from_labels
+    from slicefem.volume import ImageVolume
+
+    size = int(max(centre) + step * n_slices + r + 2)
+    x, y = np.mgrid[0:size, 0:size] + 0.5
+    vol = np.zeros((size, size, n_slices), np.uint8)
+    for k in range(n_slices):
+        cx, cy = centre[0] - step * k, centre[1] + step * k
+        vol[..., k] = np.abs(x - cx) + np.abs(y - cy) <= r
+    # the voxel lattice as in a CT crop: where a rectangle rounds to a sliver depends on
+    # the absolute voxel indices, so these are fixed
+    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
+                      np.array([305 * pixel, 155 * pixel, 0.0]), "label")
+    st = contours_from_labels(img, labels={"tooth": 1})
+    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices],
+                                    source="case:lattice_shift")
+
+
 def _fine_contours(n_points: int = 2000, n_slices: int = 3, spacing: float = 0.3
                    ) -> ContourStack:
     loops = [[circle(1.0 - 0.05 * k, n_points, phase=0.3 * k / n_points)]
@@ -376,6 +398,13 @@ _NOTES = {
                     "(diagonal runs above each other in adjacent slices) are broken by "
                     "rounding into near-degeneracies the exact Delaunay keeps as slivers "
                     "(a kept one is broken by Steiner points)",
+    "lattice_shift": "L1 discs (diamonds) of radius 5 voxels, each slice's moved by 3 voxels "
+                     "along a diagonal: marching squares gives diagonal contour edges, and an "
+                     "edge of one slice with its copy in the next spans a rectangle. With the "
+                     "InVesalius CT's voxel size (0.4785156, not a binary fraction) rounding "
+                     "turns that cyclic quad into a sliver T22 whose two diagonals, both edges "
+                     "of the neighbouring tets, would share one mid-slab cut vertex (a contour "
+                     "edge of the sliver is split)",
 }
 
 
@@ -401,6 +430,7 @@ CASES: dict[str, Case] = {c.name: c for c in [
          {"points_per_contour": 12}),
     _case("pixel_mask", _pixel_mask, 1, 0, "staircase contours of a drifting ellipse mask"),
     _case("lattice_mask", _lattice_mask, 1, 0, ""),
+    _case("lattice_shift", _lattice_shift, 1, 0, ""),
     _case("fine_contours", _fine_contours, 1, 0, "three 2,000-point circles", slow=True),
     _case("thin_slices", _thin_slices, 1, 0, "slices 0.002 apart under a diameter of 2"),
     _case("far_coordinates", _far_coordinates, 1, 0, "a cone shifted to x, -y, z ≈ 1e6"),

@@ -98,16 +98,47 @@ def test_case_promises():
 
 def test_lattice_mask_slivers_are_broken_by_steiner_points():
     # with the CT's voxel size 0.9570312 one T22 of the lattice_mask slabs is a sliver
-    # with an internal edge (kept): two Steiner points against it and a rebuild
-    # (conform_rounds 1); with the voxel size rounded to a binary fraction the same
-    # degeneracies are exact, the symbolic perturbation resolves them (no round)
-    for pixel, rounds in ((0.9570312, 1), (0.95703125, 0)):
+    # with an internal edge (kept): two Steiner points against it; others are rectangle
+    # slivers between contour edges (their contour edges are split, see lattice_shift);
+    # the rebuilds take two rounds (conform_rounds 2); with the voxel size rounded to a
+    # binary fraction the same degeneracies are exact, the symbolic perturbation
+    # resolves them (no round)
+    for pixel, rounds in ((0.9570312, 2), (0.95703125, 0)):
         stack = CASES["lattice_mask"].stack(pixel=pixel)
         r = reconstruct(stack, verify=False)
         rep = verify(r.mesh, stack, expected_components=1, expected_genus=0)
         assert rep.passed, rep.summary()
         assert r.report["conform_rounds"] == rounds
         assert stack.n_points == 350
+
+
+def test_lattice_shift_rectangle_slivers_get_a_contour_split():
+    # Two equal diagonal contour edges one above the other span a rectangle whose
+    # diagonals cross at mid-slab. With the CT's voxel size 0.4785156 the rounded
+    # lattice makes it a sliver T22 (both in-plane edges contour edges), both diagonals
+    # are edges of the neighbouring kept tets and their cut vertices would coincide
+    # (P2 repeated points / P5 / P6 on the CT tooth): a contour edge of the sliver is
+    # split (one conform round, new contour points); with the binary-fraction voxel size
+    # 0.478515625 the rectangle is exact and the symbolic perturbation picks one
+    # diagonal (no round, no new point).
+    from slicefem.meshing.reconstruct import _crossing_diagonals
+
+    for pixel, rounds in ((0.4785156, 1), (0.478515625, 0)):
+        stack = CASES["lattice_shift"].stack(pixel=pixel)
+        dbg: dict = {}
+        r = reconstruct(stack, verify=False, _debug=dbg)
+        rep = verify(r.mesh, stack, expected_components=1, expected_genus=0)
+        assert rep.passed, rep.summary()
+        assert r.report["conform_rounds"] == rounds
+        # no two cut vertices share a point (they would if a rectangle sliver were left)
+        cut = r.mesh.point_data["slice"] < 0
+        pts = r.mesh.points[cut]
+        assert len(np.unique(pts, axis=0)) == len(pts)
+        # and no slab keeps a T22 whose disjoint cross edges share a midpoint
+        for sd in dbg["slabs"]:
+            t22 = sd["kind"] == 2
+            assert not _crossing_diagonals(dbg["points"], sd["v"][t22]).any()
+    assert stack.n_points == 160
 
 
 def test_pixel_contours_trace_the_mask_exactly():

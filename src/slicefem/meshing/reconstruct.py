@@ -736,16 +736,26 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
                    classes: list[SliceClasses | None]) -> set[int]:
     """Slices that get Steiner points against sliver T22s; ``S`` updated in place.
 
-    A T22 whose two in-plane edges lie on one vertical plane (two collinear, overlapping
-    Voronoi edges: diagonal runs of a pixel lattice above each other) is flat; when the
-    lattice spacing is not a binary fraction the rounded coordinates make it a sliver of
-    relative volume ~1e-15, and the sub-tets of its kept half (an internal edge is a
-    fixed keep) get either orientation from their rounded cut vertices. Two interior
-    points on the perpendicular bisector of that internal edge, a quarter of its length
-    on either side, remove the edge from the slice's Delaunay triangulation (every
-    circle through its ends holds one of them) without changing any region.
+    A T22 whose two in-plane edges lie on one plane is flat; when that plane holds a
+    rectangle (pixel lattices above each other, or two parallel contour edges of the
+    same length one above the other) and the lattice spacing is not a binary fraction,
+    the rounded coordinates make it a sliver of relative volume ~1e-15 instead of a
+    degeneracy that the symbolic perturbation resolves. Two kinds do harm:
+
+    * the sub-tets of its kept half (an internal edge is a fixed keep) get either
+      orientation from their rounded cut vertices;
+    * its two crossing cross edges (the rectangle's diagonals) are edges of the
+      neighbouring tets, and their mid-slab cut vertices coincide: the mesh would have
+      two vertices at one point, whatever is kept of the sliver.
+
+    An in-plane edge that is not a contour edge is removed from its slice's Delaunay
+    triangulation by two points on its perpendicular bisector, a quarter of its length
+    on either side (every circle through its ends holds one of them); a contour edge is
+    split at its midpoint (the rectangle becomes a trapezoid that is not cyclic). Neither
+    changes any region.
     """
     add: dict[int, set[tuple[int, int]]] = {}
+    split: dict[int, set[tuple[int, int]]] = {}
     for k, (kind, v, _) in enumerate(slab_tets):
         i = np.flatnonzero(kind == 2)
         if not len(i):
@@ -754,17 +764,27 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
         i = i[_flat(P, v[i])]
         if not len(i):
             continue
-        i = i[_inverted_pieces(P, v[i], z[k], z[k + 1])]
+        cr = _crossing_diagonals(P, v[i])
+        keep = cr | _inverted_pieces(P, v[i], z[k], z[k + 1])
+        i, cr = i[keep], cr[keep]
         if not len(i):
             continue
         nA = len(S[k].xy)
         CA, CB = classes[k], classes[k + 1]
-        in1 = (CA.edge_cls[:, CA.lookup_edge(v[i, :2])] == INTERNAL).any(0)
-        in2 = (CB.edge_cls[:, CB.lookup_edge(v[i, 2:] - nA)] == INTERNAL).any(0)
-        for p in i[in1]:
-            add.setdefault(k, set()).add((int(v[p, 0]), int(v[p, 1])))
-        for p in i[~in1 & in2]:
-            add.setdefault(k + 1, set()).add((int(v[p, 2] - nA), int(v[p, 3] - nA)))
+        e1, e2 = CA.lookup_edge(v[i, :2]), CB.lookup_edge(v[i, 2:] - nA)
+        in1 = (CA.edge_cls[:, e1] == INTERNAL).any(0)
+        in2 = (CB.edge_cls[:, e2] == INTERNAL).any(0)
+        on1 = (CA.edge_cls[:, e1] == CONTOUR).any(0)
+        on2 = (CB.edge_cls[:, e2] == CONTOUR).any(0)
+        # first choice: an edge that is not a contour edge (bisector points), else the
+        # lower contour edge (split); the kept-half slivers need an internal edge
+        bis1 = in1 | (cr & ~on1)
+        bis2 = ~bis1 & (in2 | (cr & ~on2))
+        cut1 = cr & ~bis1 & ~bis2
+        for where, kk, rows, sel in ((add, k, v[i, :2], bis1), (add, k + 1, v[i, 2:] - nA, bis2),
+                                     (split, k, v[i, :2], cut1)):
+            for a, b in rows[sel]:
+                where.setdefault(kk, set()).add((int(a), int(b)))
     for k, edges in add.items():
         sp = S[k]
         e = np.array(sorted(edges), np.int64)
@@ -778,7 +798,21 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
             np.hypot(*d.T), np.hypot(*d.T)]
         S[k] = SlicePoints(np.r_[sp.xy, new[far]], sp.edges, sp.edge_loop, sp.tri,
                            sp.tri_fill)
-    return set(add)
+    for k, edges in split.items():
+        e = np.sort(np.array(sorted(edges), np.int64), axis=1)
+        S[k] = _split_edges(S[k], e)
+    return set(add) | set(split)
+
+
+def _crossing_diagonals(P: NDArray[np.float64], v: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Which T22s ``(r, s | p, q)`` have two disjoint cross edges whose midpoints agree
+    to 1e-9 of the longest edge (a rectangle's diagonals)."""
+    r, s_, p, q = (P[v[:, c]] for c in range(4))
+    L = np.sqrt(np.max([((x - y) ** 2).sum(1) for x, y in
+                        ((r, s_), (p, q), (r, p), (r, q), (s_, p), (s_, q))], axis=0))
+    d1 = np.abs((r + p) - (s_ + q)).max(1)
+    d2 = np.abs((r + q) - (s_ + p)).max(1)
+    return np.minimum(d1, d2) <= 1e-9 * L
 
 
 def _inverted_pieces(P: NDArray[np.float64], v: NDArray[np.int64], z0: float, z1: float
