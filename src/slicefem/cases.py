@@ -33,6 +33,9 @@ name                       what it stresses
 ``far_coordinates``        coordinates near 10^6
 ``single_slice``           a contour present in one slice only (next to a tower)
 ``near_touching``          two towers with a gap of 10^-4 × the diameter
+``mirror_slivers``         a crop of the 100k-point tooth (mirror-symmetric contours): near
+                           coplanar, cocircular T22s whose kept sliver needs Steiner points
+                           in a middle slice
 =========================  =================================================================
 
 Examples
@@ -46,6 +49,7 @@ Examples
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -384,6 +388,16 @@ def _near_touching(n_points: int = 64, n_slices: int = 4, spacing: float = 0.4,
     return _two_towers(n_points, n_slices, spacing, gap=ratio * 2.0)
 
 
+def _mirror_slivers() -> ContourStack:
+    from importlib import resources
+
+    from slicefem.io.contours import stack_from_json
+
+    src = "data/mirror_slivers.json"
+    return stack_from_json(json.loads(resources.files("slicefem").joinpath(src).read_text()),
+                           source=f"case:mirror_slivers ({src})")
+
+
 _NOTES = {
     "two_to_two": "every lower disc overlaps every upper disc, the centre is void in both "
                   "slices: the four links form a loop around it, a handle (genus 1)",
@@ -405,6 +419,12 @@ _NOTES = {
                      "turns that cyclic quad into a sliver T22 whose two diagonals, both edges "
                      "of the neighbouring tets, would share one mid-slab cut vertex (a contour "
                      "edge of the sliver is split)",
+    "mirror_slivers": "slices 23-25 of the tooth phantom at 1205 points per contour, clipped "
+                      "to x in [-6, -3], |y| <= 1 (enamel and dentin): the contours are "
+                      "mirror-symmetric in y, so two mirror pairs of adjacent slices are an "
+                      "isosceles trapezoid, coplanar and cocircular up to rounding; the exact "
+                      "Delaunay keeps such slivers, and the ones kept (an edge internal to the "
+                      "enamel) get Steiner points that split contour edges of the middle slice",
 }
 
 
@@ -436,4 +456,5 @@ CASES: dict[str, Case] = {c.name: c for c in [
     _case("far_coordinates", _far_coordinates, 1, 0, "a cone shifted to x, -y, z ≈ 1e6"),
     _case("single_slice", _single_slice, 2, (0, 0), ""),
     _case("near_touching", _near_touching, 2, (0, 0), ""),
+    _case("mirror_slivers", _mirror_slivers, 1, 0, ""),
 ]}

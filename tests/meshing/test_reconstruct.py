@@ -338,3 +338,26 @@ def test_graded_interior_points_follow_the_contours_not_the_area():
         pair, _ = cKDTree(g).query(g, k=2)
         assert pair[:, 1].min() > 0.45 * s
     check(st, euler=2, components=1)
+
+
+def test_contour_edges_split_in_a_middle_slice():
+    """``mirror_slivers`` (a crop of the 100k-point tooth): the Steiner points against its
+    kept sliver T22s make contour edges of the middle slice go missing, so they are split
+    and both slabs at that slice rebuilt. The slabs' ids of a slice count its points
+    before the split until they are rebuilt: the check of the next slice must not mix
+    them (it used to see two disagreeing triangulations and withdraw the Steiner points,
+    leaving flat tets and non-manifold edges)."""
+    from slicefem.cases import CASES
+    from slicefem.meshing._slice import slice_point_sets
+    from slicefem.meshing.verify import verify
+
+    st = CASES["mirror_slivers"].stack()
+    dbg = {}
+    r = check(st, euler=2, components=1, _debug=dbg)
+    rep = verify(r.mesh, st, expected_components=1, expected_genus=0)
+    assert rep.passed, rep.summary()
+    assert "sliver_steiner_points" not in r.report
+    assert r.report["conform_rounds"] >= 1
+    before = slice_point_sets(st)[1]
+    assert len(dbg["S"][1].edges) > len(before.edges)      # split in the middle slice
+    assert len(dbg["S"][1].xy) > len(before.xy)

@@ -305,7 +305,7 @@ def reconstruct(
             if bar is not None and rounds == 0:
                 bar.update(1)
         tc = time.perf_counter()
-        changed = set()
+        split: dict[int, NDArray[np.int64]] = {}
         conflict = None
         for k in range(stack.n_slices):
             if classes[k] is not None and not ({k - 1, k} & dirty):
@@ -328,10 +328,15 @@ def reconstruct(
                     break
             classes[k] = C
             if len(C.missing):
-                S[k] = _split_edges(S[k], C.missing)
-                changed.add(k)
+                split[k] = C.missing
                 classes[k] = None
-        if conflict is not None:
+        if conflict is None:
+            # after the loop: the slabs' ids of slice k still count its old points when
+            # slice k + 1 is checked
+            for k, missing in split.items():
+                S[k] = _split_edges(S[k], missing)
+            changed = set(split)
+        else:
             if backup is None:
                 raise MeshingError(f"slice {conflict} (z={z[conflict]:g}): the slabs below "
                                    "and above disagree on the slice triangulation")
