@@ -237,6 +237,22 @@ def test_single_slice_contour_gets_thickness():
     assert island.any()
     zs = m.points[m.tets[island]][..., 2]
     assert zs.min() < 0.5 < zs.max()  # material on both sides of the slice
+    # the island's void points in the neighbour slices are the circumcentres of a regular
+    # 12-gon's triangles: equal up to rounding, once astride a grid cell border (two
+    # points 1e-16 apart made slivers whose angle sums failed P5)
+    from slicefem.meshing.verify import verify
+
+    rep = verify(m, st, expected_components=2, expected_genus=(0, 0))
+    assert rep.passed, rep.summary()
+
+
+def test_void_points_thinned_across_cell_borders():
+    from slicefem.meshing._slice import _thinned
+
+    q = np.array([[2.0, 1.4e-17], [1.9999999999999998, 9.7e-17], [2.0, 0.3], [1.99, 0.3]])
+    got = _thinned(q, 0.5)            # cells of 0.25: x = 2.0 is a cell border
+    # the near-equal pair is one point; points 0.01 apart in two cells both stay
+    assert got.tolist() == [[2.0, 1.4e-17], [2.0, 0.3], [1.99, 0.3]]
 
 
 def test_report_and_verification():

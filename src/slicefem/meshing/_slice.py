@@ -38,6 +38,8 @@ JITTER = 0.05
 JITTER_SEED = 20261212
 #: Void points keep this clearance (times the spacing) from the target contours.
 VOID_CLEARANCE = 0.5
+#: Neighbour points closer than this (times the spacing) are one point.
+DUPLICATE = 1e-6
 #: Minimum angle (degrees) of Triangle's quality refinement.
 MIN_ANGLE = 25
 #: Interior grading: the grid spacing doubles where the distance to the contours passes
@@ -239,6 +241,25 @@ def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float) -> NDAr
     return d
 
 
+def _thinned(q: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
+    """``q`` thinned to its first point per cell of a ``spacing / 2`` grid, and to none
+    within ``DUPLICATE * spacing`` of an earlier kept one (near-equal points, e.g. the
+    rounded circumcentres of a regular polygon's triangles, can straddle a cell border;
+    they would make slivers that no Steiner point breaks). Deterministic, order kept."""
+    from scipy.spatial import cKDTree
+
+    cell = np.floor(q / (0.5 * spacing)).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    q = q[np.sort(first)]
+    if len(q) < 2:
+        return q
+    pairs = np.sort(cKDTree(q).query_pairs(DUPLICATE * spacing, output_type="ndarray"), axis=1)
+    drop = np.zeros(len(q), bool)
+    for i, j in pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]:   # few
+        drop[j] |= not drop[i]
+    return q[~drop]
+
+
 def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing: float
                  ) -> NDArray[np.float64]:
     """Circumcentres ``c`` of ``donor``'s in-domain triangles where ``target`` lacks a
@@ -265,9 +286,7 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
     if len(cc) == 0:
         return cc
     cc = cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing]
-    cell = np.floor(cc / (0.5 * spacing)).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    return cc[np.sort(first)]
+    return _thinned(cc, spacing)
 
 
 def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
@@ -303,10 +322,8 @@ def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
     cc = cc[(fd == fill) & (ft > fill)]
     if len(cc) == 0:
         return cc
-    cc = cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing]
-    cell = np.floor(cc / (0.5 * spacing)).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    cc = cc[np.sort(first)]
+    cc = _thinned(cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing],
+                  spacing)
     # Medial axes of symmetric gaps are exact lines of symmetry: jitter like the grid so
     # that the points stay in general position with the contour points of both slices.
     rng = np.random.default_rng([JITTER_SEED, k, 1])
@@ -355,9 +372,7 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
         extra = np.concatenate(extra) if extra else np.empty((0, 2))
         if len(extra):
             # drop points that repeat (both neighbours may propose the same circumcentre)
-            cell = np.floor(extra / (0.5 * spacing[k])).astype(np.int64)
-            _, keep = np.unique(cell, axis=0, return_index=True)
-            extra = extra[np.sort(keep)]
+            extra = _thinned(extra, spacing[k])
             out.append(_triangulate(sl, frames[k], extra, spacing[k], k, quality))
         else:
             out.append(first[k])
