@@ -36,6 +36,8 @@ name                       what it stresses
 ``mirror_slivers``         a crop of the 100k-point tooth (mirror-symmetric contours): near
                            coplanar, cocircular T22s whose kept sliver needs Steiner points
                            in a middle slice
+``mirror_slab``            one slab of the same tooth: a kept sliver whose sub-tets all come
+                           out positive (rounding-level volumes, degenerate angles)
 =========================  =================================================================
 
 Examples
@@ -388,14 +390,19 @@ def _near_touching(n_points: int = 64, n_slices: int = 4, spacing: float = 0.4,
     return _two_towers(n_points, n_slices, spacing, gap=ratio * 2.0)
 
 
-def _mirror_slivers() -> ContourStack:
-    from importlib import resources
+def _stored(name: str) -> Callable[[], ContourStack]:
+    """Builder of a case stored as a JSON stack in ``slicefem/data/<name>.json``."""
 
-    from slicefem.io.contours import stack_from_json
+    def build() -> ContourStack:
+        from importlib import resources
 
-    src = "data/mirror_slivers.json"
-    return stack_from_json(json.loads(resources.files("slicefem").joinpath(src).read_text()),
-                           source=f"case:mirror_slivers ({src})")
+        from slicefem.io.contours import stack_from_json
+
+        src = f"data/{name}.json"
+        doc = json.loads(resources.files("slicefem").joinpath(src).read_text())
+        return stack_from_json(doc, source=f"case:{name} ({src})")
+
+    return build
 
 
 _NOTES = {
@@ -425,6 +432,12 @@ _NOTES = {
                       "isosceles trapezoid, coplanar and cocircular up to rounding; the exact "
                       "Delaunay keeps such slivers, and the ones kept (an edge internal to the "
                       "enamel) get Steiner points that split contour edges of the middle slice",
+    "mirror_slab": "slices 22-23 of the tooth phantom at 1205 points per contour, clipped to "
+                   "x in [-6, -3.5], |y| <= 0.5: the same mirror trapezoids; a kept "
+                   "sliver's sub-tets (volume ~1e-18, dihedral angles 0 and 180 degrees) "
+                   "all came out positive, so no Steiner points were added, and the angle "
+                   "sums at its collapsed mid-slab quad failed P5/P6 (in the whole tooth "
+                   "others were negative once centred, P1): every kept sliver is broken",
 }
 
 
@@ -456,5 +469,6 @@ CASES: dict[str, Case] = {c.name: c for c in [
     _case("far_coordinates", _far_coordinates, 1, 0, "a cone shifted to x, -y, z ≈ 1e6"),
     _case("single_slice", _single_slice, 2, (0, 0), ""),
     _case("near_touching", _near_touching, 2, (0, 0), ""),
-    _case("mirror_slivers", _mirror_slivers, 1, 0, ""),
+    _case("mirror_slivers", _stored("mirror_slivers"), 1, 0, ""),
+    _case("mirror_slab", _stored("mirror_slab"), 1, 0, ""),
 ]}

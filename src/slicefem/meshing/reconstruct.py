@@ -747,8 +747,10 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
     the rounded coordinates make it a sliver of relative volume ~1e-15 instead of a
     degeneracy that the symbolic perturbation resolves. Two kinds do harm:
 
-    * the sub-tets of its kept half (an internal edge is a fixed keep) get either
-      orientation from their rounded cut vertices;
+    * the sub-tets of its kept half (an internal edge is a fixed keep) have volumes at
+      the rounding level and degenerate angles; their signs depend on the frame (the
+      verification centres the coordinates): every kept one is broken, not just those
+      whose sub-tets come out inverted in the input's own coordinates;
     * its two crossing cross edges (the rectangle's diagonals) are edges of the
       neighbouring tets, and their mid-slab cut vertices coincide: the mesh would have
       two vertices at one point, whatever is kept of the sliver.
@@ -770,10 +772,6 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
         if not len(i):
             continue
         cr = _crossing_diagonals(P, v[i])
-        keep = cr | _inverted_pieces(P, v[i], z[k], z[k + 1])
-        i, cr = i[keep], cr[keep]
-        if not len(i):
-            continue
         nA = len(S[k].xy)
         CA, CB = classes[k], classes[k + 1]
         e1, e2 = CA.lookup_edge(v[i, :2]), CB.lookup_edge(v[i, 2:] - nA)
@@ -818,32 +816,6 @@ def _crossing_diagonals(P: NDArray[np.float64], v: NDArray[np.int64]) -> NDArray
     d1 = np.abs((r + p) - (s_ + q)).max(1)
     d2 = np.abs((r + q) - (s_ + p)).max(1)
     return np.minimum(d1, d2) <= 1e-9 * L
-
-
-def _inverted_pieces(P: NDArray[np.float64], v: NDArray[np.int64], z0: float, z1: float
-                     ) -> NDArray[np.bool_]:
-    """Which T22s ``v`` (sorted slab-local ids, ``P`` the slab points) would give a
-    sub-tet of non-positive volume once cut at mid-slab with rounded cut vertices (the
-    same coordinates, templates and id order as the subdivision)."""
-    m = len(v)
-    big = int(v.max()) + 1
-    mids = 0.5 * (P[v[:, [0, 0, 1, 1]]] + P[v[:, [2, 3, 2, 3]]])
-    mids[..., 2] = 0.5 * (z0 + z1)
-    pts = np.concatenate([P[v], mids], axis=1).reshape(-1, 3)          # 8 per parent
-    base = 8 * np.arange(m)[:, None]
-    # ids in the subdivision's order: slice ids, then cut ids (cross-edge keys increase
-    # in the order rp, rq, sp, sq since r < s and p < q)
-    ids = np.c_[v, big + np.arange(4)[None, :].repeat(m, 0)]
-    odd = np.zeros(m, bool)
-    sub, parent, _ = pieces(np.full(m, 2), ids, ids[:, 4:], np.ones(m, bool),
-                            np.ones(m, bool), odd)
-    loc = np.where(sub >= big, sub - big + 4, 0)
-    for c in range(4):
-        loc = np.where(sub == v[parent][:, c:c + 1], c, loc)
-    vol = _volumes(pts, base[parent, 0][:, None] + loc)
-    vol_parent = _volumes(pts, base[:, 0][:, None] + np.arange(4)[None, :])
-    neg = (vol * np.sign(vol_parent)[parent]) <= 0
-    return np.bincount(parent[neg], minlength=m) > 0
 
 
 def _split_edges(sp: SlicePoints, missing: NDArray[np.int64]) -> SlicePoints:
