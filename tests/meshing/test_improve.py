@@ -301,6 +301,34 @@ def test_select_labels_merge_z_range_and_box():
         parse_box("1,2,3")
 
 
+def test_select_z_range_drops_labels_left_without_contours():
+    from slicefem import SlicefemWarning
+    from slicefem._errors import InputError
+    from slicefem.contours import ContourStack
+    from slicefem.meshing.select import select
+
+    sq = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], float)
+    inner = np.array([[1, 1], [3, 1], [3, 3], [1, 3]], float)
+    # "pulp" only in the first two slices: a z range above them leaves it empty.
+    stack = ContourStack.from_arrays([0.0, 1.0, 2.0, 3.0], [[sq, inner], [sq, inner], [sq], [sq]],
+                                     [["dentin", "pulp"], ["dentin", "pulp"], ["dentin"], ["dentin"]])
+    assert stack.labels == ("dentin", "pulp")
+    with pytest.warns(SlicefemWarning, match=r"'pulp'.*z range"):
+        top = select(stack, z_range=(1.5, 3.0))
+    assert top.labels == ("dentin",)
+    np.testing.assert_allclose(top.areas(), [[16.0], [16.0]])
+    # A range that keeps both labels keeps the map as it was, without a warning.
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        both = select(stack, z_range=(0.5, 3.0))
+    assert both.labels == ("dentin", "pulp")
+    np.testing.assert_allclose(both.areas()[0], [12.0, 4.0])
+    with pytest.raises(InputError, match="no slice"):
+        select(stack, z_range=(5.0, 6.0))
+
+
 def test_selected_box_reconstructs_closed_with_caps():
     pytest.importorskip("CGAL")
     from slicefem.meshing.reconstruct import reconstruct

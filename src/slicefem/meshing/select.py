@@ -6,12 +6,13 @@ closes what is left with caps (the first and last slices, the box sides) by itse
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import shapely
 
-from slicefem._errors import InputError
+from slicefem._errors import InputError, SlicefemWarning
 
 __all__ = ["clip_to_box", "make_voids", "merge_labels", "parse_box", "parse_merge", "parse_z_range",
            "select"]
@@ -35,7 +36,8 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
         Rename labels; several labels renamed to one are merged (e.g.
         ``{"enamel": "crown", "dentin": "crown"}``).
     z_range : (float, float), optional
-        Keep the slices with ``zmin <= z <= zmax``.
+        Keep the slices with ``zmin <= z <= zmax``. Labels with no contour left there are
+        dropped from the label map (a :class:`~slicefem.SlicefemWarning` names them).
     box : (xmin, ymin, zmin, xmax, ymax, zmax), optional
         Keep what lies in the box: slices within its z extent, contours clipped to its
         xy rectangle (see :func:`clip_to_box`).
@@ -49,7 +51,8 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
     Raises
     ------
     InputError
-        For an unknown label, an empty selection or a malformed box.
+        For an unknown label, an empty selection (no slice or no contour in the z range
+        or box) or a malformed box.
 
     Examples
     --------
@@ -71,7 +74,7 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
             lo, hi = (float(v) for v in z_range)
             if not lo <= hi:
                 raise InputError(f"z range must have zmin <= zmax; got {lo}, {hi}")
-            stack = stack.cropped(lo, hi)
+            stack = _without_empty_labels(stack.cropped(lo, hi), f"z range [{lo:g}, {hi:g}]")
         if box is not None:
             stack = clip_to_box(stack, box, gap=gap)
     except InputError:
@@ -79,6 +82,19 @@ def select(stack, *, labels: Iterable[str] | None = None, merge: Mapping[str, st
     except ValueError as err:
         raise InputError(f"selection: {err}") from err
     return stack
+
+
+def _without_empty_labels(stack, where: str):
+    """``stack`` with the labels that have no contour dropped from its label map (a
+    warning names them)."""
+    present = {lab for s in stack.slices for lab in s.labels}
+    empty = [lab for lab in stack.labels if lab not in present]
+    if not empty:
+        return stack
+    warnings.warn(f"selection: labels {empty} have no contour in the {where}; dropped from "
+                  f"the label map (left: {[lab for lab in stack.labels if lab in present]})",
+                  SlicefemWarning, stacklevel=3)
+    return stack.with_labels([lab for lab in stack.labels if lab in present])
 
 
 def _numbers(text: str, n: int, what: str) -> tuple[float, ...]:
