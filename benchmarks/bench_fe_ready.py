@@ -15,8 +15,9 @@ radius ratio, slice error (``verify``'s P3: the largest relative area error and 
 difference of the sections at the input slices), Hausdorff distance to the analytic surface
 (2D Hausdorff of the mesh surface's sections with the analytic sections, at 3 heights per
 slab between the first and last slice; phantoms only), and the void check (the fraction of
-sample points of the void, e.g. the pulp when only enamel and dentin are modelled, that lie
-inside the mesh: 0 when the cavity stays hollow).
+sample points well inside the void, e.g. the pulp when only enamel and dentin are modelled,
+at the slice planes and, apart, half-way between them, that lie inside the mesh: 0 when the
+cavity stays hollow; see ``void_points``).
 
 Run ``.venv/bin/python benchmarks/bench_fe_ready.py --quick`` (a few minutes; add
 ``--cases NAME,...`` to choose). Writes ``benchmarks/results/fe_ready[_quick].md``,
@@ -214,28 +215,53 @@ def section_hausdorff(mesh, phantom, labels, zs, step):
     return worst
 
 
-def void_fraction(mesh, phantom, void_id, stack, n=20000, seed=0):
-    """Fraction of random points of the void region (between the first and last slice)
-    that lie inside the mesh (fast winding number of its boundary)."""
-    import igl
-
+def void_points(phantom, void_id, stack, n=20000, seed=0, margin=0.01):
+    """Sample points well inside the void: at the input slice planes and half-way between
+    them, each with its disc of radius ``margin ×`` the stack's xy extent in the void at its
+    own height and at the slice planes around it (so a mesh that interpolates the sections
+    between slices has to keep them hollow; the void's walls and its ends between two
+    slices are not sampled)."""
     rng = np.random.default_rng(seed)
     b = stack.bounds
-    pts = np.c_[rng.uniform(b[0], b[3], n * 20), rng.uniform(b[1], b[4], n * 20),
-                rng.uniform(stack.z[0], stack.z[-1], n * 20)]
-    inv = phantom.region_at(pts[:, 0], pts[:, 1], pts[:, 2]) == void_id
-    q = pts[inv][:n]
+    zs = np.asarray(stack.z, float)
+    d = margin * float(max(b[3] - b[0], b[4] - b[1]))
+    ring = d * np.c_[np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)]
+    heights = np.r_[zs, 0.5 * (zs[:-1] + zs[1:])]
+    m = n * 20
+    xy = np.c_[rng.uniform(b[0], b[3], m), rng.uniform(b[1], b[4], m)]
+    k = rng.integers(0, len(heights), m)
+    z = heights[k]
+    below = zs[np.clip(np.searchsorted(zs, z, side="right") - 1, 0, len(zs) - 1)]
+    above = zs[np.clip(np.searchsorted(zs, z, side="left"), 0, len(zs) - 1)]
+    ok = np.ones(m, bool)
+    for off in np.r_[np.zeros((1, 2)), ring]:
+        x, y = xy[:, 0] + off[0], xy[:, 1] + off[1]
+        for h in (z, below, above):
+            ok &= phantom.region_at(x, y, h) == void_id
+    return np.c_[xy[ok], z[ok]][:n]
+
+
+def void_fraction(mesh, phantom, void_id, stack, n=20000, seed=0):
+    """Fractions of the :func:`void_points` at the slice planes and between them that lie
+    inside the mesh (fast winding number of its boundary; 0 when the cavity stays hollow)."""
+    import igl
+
+    q = void_points(phantom, void_id, stack, n, seed)
     if len(q) == 0:
-        return float("nan")
+        return float("nan"), float("nan")
     s = mesh.surface()
     w = igl.fast_winding_number(np.ascontiguousarray(s.points), np.ascontiguousarray(s.faces), q)
-    return float((np.abs(w) > 0.5).mean())
+    inside = np.abs(w) > 0.5
+    at = np.isin(q[:, 2], np.asarray(stack.z, float))
+    return (float(inside[at].mean()) if at.any() else float("nan"),
+            float(inside[~at].mean()) if (~at).any() else float("nan"))
 
 
 def measure(name, mesh, seconds, stack, phantom, void_id, labels):
     from slicefem.meshing.quality import tet_quality
     from slicefem.meshing.verify import verify
 
+    t0 = time.perf_counter()
     q = tet_quality(mesh)
     rep = verify(mesh, stack)
     p3 = rep["P3"].figures
@@ -253,8 +279,10 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
         "hausdorff": (section_hausdorff(mesh, phantom, labels, mids[:: max(1, len(mids) // 30)],
                                         step=0.01 * float(np.ptp(stack.bounds[[0, 3]])))
                       if phantom is not None else None),
-        "void_inside": void_fraction(mesh, phantom, void_id, stack) if void_id else None,
+        "void_inside": void_fraction(mesh, phantom, void_id, stack) if void_id else None,  # planes, between
     }
+    print(f"  {name}: {seconds:.1f} s, {mesh.n_tets} tets (measured in {time.perf_counter() - t0:.1f} s)",
+          file=sys.stderr, flush=True)
     return row
 
 
@@ -329,9 +357,15 @@ def fmt(v, f="{:.3g}"):
     return f.format(v)
 
 
+def _void(v):
+    if v is None:
+        return "—"
+    return " / ".join(fmt(x, "{:.1%}") for x in v)
+
+
 def markdown(rows):
     lines = ["| stack | method | time (s) | × ours raw | tets | min dih. (°) | 1% dih. (°) | median | "
-             "min radius ratio | slice area err | slice sym. diff | verify | Hausdorff | void inside |",
+             "min radius ratio | slice area err | slice sym. diff | verify | Hausdorff | void inside: slices / between |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base = {}
     for r in rows:
@@ -347,7 +381,7 @@ def markdown(rows):
             f"{r['min_dihedral']:.2f} | {r['p1_dihedral']:.2f} | {r['median_dihedral']:.1f} | "
             f"{r['min_radius_ratio']:.3g} | {fmt(r['slice_area_err'], '{:.1e}')} | "
             f"{fmt(r['slice_symdiff'], '{:.1e}')} | {fmt(r['verify'])} | {fmt(r['hausdorff'], '{:.3g}')} | "
-            f"{fmt(r['void_inside'], '{:.1%}')} |")
+            f"{_void(r['void_inside'])} |")
     return "\n".join(lines)
 
 

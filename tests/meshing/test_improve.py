@@ -147,22 +147,78 @@ def test_wedge_bound_is_the_taper_angle():
 def test_refuses_a_result_that_moves_the_boundary(monkeypatch):
     mesh, stack = extruded()
 
-    def bad_mesher(P, F, pairs, ncell, cell_region, size, algorithm=1):
-        out = []
-        for pts, tets, region in real(P, F, pairs, ncell, cell_region, size, algorithm):
-            pts = pts.copy()
-            i = int(np.argmax(np.linalg.norm(pts[:, :2], axis=1)))  # an outer boundary point
-            pts[i, :2] *= 1.01
-            out.append((pts, tets, region))
-        return out
+    def bad_mesher(*args):
+        pts, tets, region = real(*args)
+        pts = pts.copy()
+        i = int(np.argmax(np.linalg.norm(pts[:, :2], axis=1)))  # an outer boundary point
+        pts[i, :2] *= 1.01
+        return pts, tets, region
 
-    real = imp._mesh_gmsh
-    monkeypatch.setattr(imp, "_mesh_gmsh", bad_mesher)
+    real = imp._mesh_cells
+    monkeypatch.setattr(imp, "_mesh_cells", bad_mesher)
     out, rep = improve(mesh, stack, mesher="gmsh", max_steps=0)
     assert out is mesh
     assert not any(s["accepted"] for s in rep.steps)
-    for st in rep.steps:  # the mesh as generated and after the extra optimisation
+    for st in rep.steps:
         assert "geometry not kept" in st["reason"] or "verify failed" in st["reason"], st
+
+
+def test_cells_meshed_one_at_a_time_conform_and_each_mesher_keeps_the_facets():
+    mesh, stack = extruded()
+    planes = np.asarray(stack.z, float)
+    P, F, pairs, ncell, cell = imp._refined_facets(mesh, planes, None, 1.3)
+    seeds, seed_region = imp._cell_seeds(mesh, cell, ncell)
+    vol = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
+    assert ncell == 4  # two slabs x two regions
+    for mesher in ("gmsh", "tetgen"):
+        notes = []
+        m = imp._compact(*imp._mesh_cells(P, F, pairs, ncell, seeds, seed_region, vol, None, None,
+                                          mesher, 1.3, 12.0, notes), mesh.region_names)
+        assert notes == []
+        check_mesh(m)
+        # Conforming: no face in more than two tets, and the boundary is the old one.
+        _, cnt = np.unique(np.sort(m.tets[:, imp.TET_FACES].reshape(-1, 3), axis=1), axis=0,
+                           return_counts=True)
+        assert cnt.max() == 2
+        assert m.surface().area == pytest.approx(mesh.surface().area, rel=1e-12)
+        vm, v0 = m.region_volumes(), mesh.region_volumes()
+        assert set(vm) == set(v0) and len(v0) == 2
+        np.testing.assert_allclose([vm[k] for k in v0], list(v0.values()), rtol=1e-12)
+        assert kept_geometry(mesh, m, planes)["kept"]
+    # A cell mesh that lost a facet, or with the wrong volume, is refused.
+    c = 0
+    fc = np.flatnonzero((pairs == c).any(axis=1))
+    used = np.unique(F[fc])
+    loc = np.full(len(P), -1)
+    loc[used] = np.arange(len(used))
+    p, t, _ = imp._mesh_tetgen(P[used], loc[F[fc]], None, seeds[[c]], seed_region[[c]], None, 1.3, 12.0)
+    imp._check_cell(p, t, loc[F[fc]], vol[c])
+    with pytest.raises(imp.MeshingError, match="facets changed"):
+        imp._check_cell(p, t[1:], loc[F[fc]], vol[c])
+    with pytest.raises(imp.MeshingError, match="volume changed"):
+        imp._check_cell(p, t, loc[F[fc]], vol[c] * 1.001)
+
+
+def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
+    mesh, stack = extruded()
+    P, F, pairs, ncell, cell = imp._refined_facets(mesh, np.asarray(stack.z, float), None, 1.3)
+    fc = np.flatnonzero((pairs == 0).any(axis=1))
+    used = np.unique(F[fc])
+    loc = np.full(len(P), -1)
+    loc[used] = np.arange(len(used))
+    args = (P[used], loc[F[fc]], np.sort(np.where(pairs[fc] == 0, 0, -1), axis=1), 1,
+            np.array([1]), None, 1)
+    w = imp._GmshWorker()
+    try:
+        outs = w.call(args, timeout=120)
+        assert len(outs) == 2 and len(outs[0][1]) > 0
+        w.proc.kill()
+        w.proc.wait()
+        with pytest.raises(imp.MeshingError, match="died"):
+            w.call(args, timeout=120)
+        assert not w.alive
+    finally:
+        w.close()
 
 
 def test_kept_geometry_detects_a_moved_interface_point():

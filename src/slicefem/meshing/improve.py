@@ -6,18 +6,21 @@ they carry the exact sections). Their union never changes: points may be *added*
 them, none is moved off them, so the sections at the input slices stay exact.
 
 Steps, each accepted only when every volume stays positive, every region keeps its
-volume, the kept geometry checks out (and :func:`slicefem.meshing.verify.verify` passes
-when the stack is given) and the worst shape is not worse than before:
+volume, the kept geometry checks out and the worst shape is not worse than before; of the
+candidates, the best one that passes :func:`slicefem.meshing.verify.verify` (when the stack
+is given; run on the best candidates in turn, not on every one) is kept:
 
 1. **Refine the slice planes.** At each slice, the in-plane faces are re-triangulated
    (Triangle, every old vertex kept, no point added on the contour / interface edges,
    ``-Y``) to triangles of about the local slab thickness (or the size field), so the
    flat slabs can hold well-shaped tets. New points lie in the plane inside the old faces.
-2. **Re-mesh the cells** between the constraint facets (TetGen ``-pYq`` with the facets
-   kept as they are, or Gmsh with the Netgen optimiser on the same fixed surfaces), one
-   region attribute per cell; void cells are dropped. Gmsh's mesh is taken twice: as
-   generated, and after more passes of its tet optimiser, Netgen's and Relocate3D (better
-   worst radius ratio on most cases, not always a better worst dihedral angle).
+2. **Re-mesh the cells** between the constraint facets, one cell at a time (the facets
+   between cells are fixed, so the cells' meshes conform): Gmsh with the Netgen optimiser
+   on the cell's fixed surfaces, taken as generated and after more passes of its tet
+   optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in a
+   child process, and a cell where it fails, crashes or runs past its time gets TetGen
+   ``-pYq`` with the facets kept as they are (the report lists these fallbacks). Void
+   cells have no tets and are not meshed.
 3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
    is kept only where the worst dihedral angle of the vertex star gets better.
 
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -786,6 +790,159 @@ def _mesh_gmsh(P, F, pairs, ncell, cell_region, size, algorithm=1, optimize=_GMS
     return out
 
 
+class _GmshWorker:
+    """Gmsh in a child process (``python -c``, so no ``__main__`` guard is needed): it
+    segfaults or loops on some cells (a root slab of the hollow tooth), which then cost
+    that cell only, never the run. Requests and results are pickled over a pipe."""
+
+    def __init__(self) -> None:
+        import subprocess
+        import sys
+        from multiprocessing.connection import Connection
+        from pathlib import Path
+
+        r_req, w_req = os.pipe()
+        r_out, w_out = os.pipe()
+        src = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [src, *filter(None, [os.environ.get("PYTHONPATH")])]))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", f"from slicefem.meshing.improve import _serve; _serve({r_req}, {w_out})"],
+            pass_fds=(r_req, w_out), env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+        os.close(r_req)
+        os.close(w_out)
+        self.req, self.out = Connection(w_req, readable=False), Connection(r_out, writable=False)
+
+    def call(self, args: tuple, timeout: float) -> Any:
+        """``_mesh_gmsh(*args)`` in the child; MeshingError on failure, crash or timeout
+        (the child is then gone: make a new worker)."""
+        try:
+            self.req.send(args)
+            if not self.out.poll(timeout):
+                self.close()
+                raise MeshingError(f"gmsh: no result within {timeout:.0f} s")
+            ok, res = self.out.recv()
+        except (EOFError, OSError) as err:
+            self.close()
+            raise MeshingError(f"gmsh: the mesher process died (exit {self.proc.poll()})") from err
+        if not ok:
+            raise MeshingError(res)
+        return res
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self.req.close()
+        self.out.close()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+
+def _serve(r: int, w: int) -> None:
+    """The child side of :class:`_GmshWorker`."""
+    from multiprocessing.connection import Connection
+
+    req, out = Connection(r, writable=False), Connection(w, readable=False)
+    while True:
+        try:
+            args = req.recv()
+        except EOFError:
+            return
+        try:
+            out.send((True, _mesh_gmsh(*args)))
+        except Exception as err:  # reported to the parent, which falls back for the cell
+            out.send((False, f"{type(err).__name__}: {err}"[:500]))
+
+
+def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvol, mesher,
+                radius_edge, min_dihedral, notes):
+    """Step 2, one cell at a time (the facets between cells are fixed, so the cells' meshes
+    conform). Per cell, the first of these whose mesh has exactly the cell's facets as its
+    boundary and the cell's volume: Gmsh Delaunay (the better of its mesh as generated and
+    after the extra optimisation), Gmsh HXT, TetGen ``-pYq`` (``mesher`` picks which comes
+    first). ``notes`` gets one line per fallback. Returns ``(points, tets, region)``: ``P``
+    followed by the added points."""
+    chain = {"gmsh": (1, 10, "tetgen"), "auto": (1, 10, "tetgen"), "hxt": (10, 1, "tetgen"),
+             "tetgen": ("tetgen", 1, 10)}[mesher]
+    used_cells = np.unique(pairs[pairs >= 0])
+    on_cell = [[] for _ in range(ncell)]
+    for side in (0, 1):
+        ok = pairs[:, side] >= 0
+        for f, c in zip(np.flatnonzero(ok), pairs[ok, side], strict=True):
+            on_cell[c].append(f)
+    extra, tets, region = [], [], []
+    n_extra = len(P)
+    worker = None
+    try:
+        for c in used_cells:
+            fc = np.asarray(on_cell[c], np.int64)
+            used = np.unique(F[fc])
+            loc = np.full(len(P), -1)
+            loc[used] = np.arange(len(used))
+            lf = loc[F[fc]]
+            lp = np.sort(np.where(pairs[fc] == c, 0, -1), axis=1)  # the cell is cell 0 here
+            res, why = None, []
+            for how in chain:
+                try:
+                    if how == "tetgen":
+                        out = _mesh_tetgen(P[used], lf, None, seeds[[c]], cell_region[[c]],
+                                           None if maxvol is None else maxvol[[c]], radius_edge,
+                                           min_dihedral)
+                    else:
+                        if worker is None or not worker.alive:
+                            worker = _GmshWorker()
+                        outs = worker.call((P[used], lf, lp, 1, cell_region[[c]], size, how),
+                                           timeout=60 + 0.02 * len(fc))
+                        out = max(outs, key=lambda o: _cell_score(o[0], o[1], min_dihedral))
+                    _check_cell(out[0], out[1], lf, float(cell_volume[c]))
+                    res = out
+                    break
+                except (MeshingError, RuntimeError, ValueError) as err:
+                    name = {1: "gmsh", 10: "hxt"}.get(how, how)
+                    why.append(f"{name}: {str(err)[:120]}")
+            if res is None:
+                raise MeshingError(f"cell {c} ({len(fc)} facets): no mesher kept its facets "
+                                   f"({'; '.join(why)})")
+            if why:
+                notes.append(f"cell {c} ({len(fc)} facets): {'; '.join(why)}; the next mesher instead")
+            p, t, r = res
+            gid = np.r_[used, n_extra + np.arange(len(p) - len(used))]
+            n_extra += len(p) - len(used)
+            extra.append(p[len(used):])
+            tets.append(gid[t])
+            region.append(r)
+    finally:
+        if worker is not None:
+            worker.close()
+    return np.concatenate([P, *extra]), np.concatenate(tets), np.concatenate(region)
+
+
+def _check_cell(points: NDArray[np.float64], tets: NDArray[np.int64], facets: NDArray[np.int64],
+                volume: float) -> None:
+    """MeshingError unless a cell's tets have exactly its facets as their boundary and its
+    volume (a mesher may split a facet it cannot recover, or fold tets over each other)."""
+    allf = np.sort(tets[:, TET_FACES].reshape(-1, 3), axis=1)
+    u, cnt = np.unique(allf, axis=0, return_counts=True)
+    want = np.unique(np.sort(facets, axis=1), axis=0)
+    got = u[cnt == 1]
+    if (cnt > 2).any() or len(got) != len(want) or not np.array_equal(got, want):
+        raise MeshingError(f"the cell's facets changed ({len(got)} boundary faces for "
+                           f"{len(want)} facets)")
+    v = float(np.abs(tet_volumes(points, tets)).sum())
+    if abs(v - volume) > 1e-9 * max(volume, 1e-300):
+        raise MeshingError(f"the cell's volume changed by {abs(v - volume) / volume:.2g} (relative)")
+
+
+def _cell_score(points, tets, min_dihedral: float) -> float:
+    """How close a cell's mesh is to the targets (min dihedral, 1st percentile of 25 deg)."""
+    d = min_dihedral_arrays(points, _orient(points, tets))[0]
+    return min(float(d.min()) / max(min_dihedral, 1e-9), float(np.percentile(d, 1)) / 25.0)
+
+
 def _compact(points, tets, region, names) -> TetMesh:
     tets = _orient(points, tets)
     used = np.unique(tets)
@@ -1006,9 +1163,9 @@ def improve(
     max_steps : int, default: 4
         Smoothing sweeps of the last step (0: none).
     mesher : {"auto", "gmsh", "hxt", "tetgen"}, default: "auto"
-        The volume mesher of step 2 on the fixed facets: Gmsh Delaunay with the Netgen
-        optimiser, Gmsh HXT, or TetGen ``-pYq``. ``"auto"`` tries Gmsh, then HXT while
-        the target is not reached, then TetGen if both failed, and keeps the best.
+        The volume mesher of step 2, per cell: Gmsh Delaunay with the Netgen optimiser
+        (``"auto"``, ``"gmsh"``), Gmsh HXT, each with TetGen for the cells it fails on, or
+        TetGen ``-pYq`` everywhere.
     radius_edge : float, default: 1.3
         TetGen's radius–edge bound.
     plane_factor : float, default: 1.3
@@ -1051,11 +1208,16 @@ def improve(
 
     checked: dict[int, tuple[bool, str, Any, Any, TetMesh]] = {}  # holds m: ids stay unique
 
-    def check(m: TetMesh) -> tuple[bool, str, Any]:
-        if id(m) in checked:
+    def check(m: TetMesh, full: bool = True) -> tuple[bool, str, Any]:
+        """Positive volumes and the geometry kept; with ``full``, also ``verify`` against
+        the stack (the slowest check: run on the chosen candidate only)."""
+        if id(m) in checked and (checked[id(m)][3] is not None or not full or stack is None
+                                 or not checked[id(m)][0]):
             return checked[id(m)][:3]
         rep = None
-        if m.n_tets == 0:
+        if id(m) in checked:
+            out = checked[id(m)][:3]
+        elif m.n_tets == 0:
             out = (False, "empty", None)
         elif (m.volumes <= 0).any():
             out = (False, f"{int((m.volumes <= 0).sum())} tets not positive", None)
@@ -1064,11 +1226,11 @@ def improve(
             out = (True, "ok", g)
             if not g["kept"]:
                 out = (False, f"geometry not kept: {g}", g)
-            elif stack is not None:
-                verify = importlib.import_module("slicefem.meshing.verify").verify
-                rep = verify(m, stack)
-                if not rep.passed:
-                    out = (False, f"verify failed: {', '.join(rep.failed)}", g)
+        if out[0] and full and stack is not None:
+            verify = importlib.import_module("slicefem.meshing.verify").verify
+            rep = verify(m, stack)
+            if not rep.passed:
+                out = (False, f"verify failed: {', '.join(rep.failed)}", out[2])
         checked[id(m)] = (*out, rep, m)
         return out
 
@@ -1084,7 +1246,7 @@ def improve(
         t0 = time.perf_counter()
         try:
             cand = fn()
-            ok, why, _ = check(cand)
+            ok, why, _ = check(cand, full=False)
         except Exception as err:  # any mesher failure refuses this step, never the run
             cand, ok, why = None, False, f"{type(err).__name__}: {err}"
         entry: dict[str, Any] = {"name": name, "time_s": time.perf_counter() - t0,
@@ -1124,45 +1286,36 @@ def improve(
             hmin = np.full(ncell, np.inf)
             np.minimum.at(hmin, cell, hc)
             maxvol = np.where(np.isfinite(hmin), hmin ** 3 / (6 * np.sqrt(2)), 0.0)
-        order = ["gmsh", "hxt", "tetgen"] if mesher == "auto" else [mesher]
-        for which in order:
-            if mesher == "auto" and which != "gmsh" and candidates:
-                continue  # fallbacks only: HXT is slower here, TetGen -Y leaves slivers
-            if which == "tetgen":
-                m2 = attempt("tetgen", lambda: _compact(*_mesh_tetgen(
-                    P, F, pairs, seeds, seed_region, maxvol, radius_edge, min_dihedral),
-                    mesh.region_names))
-                if m2 is not None:
-                    polish(m2, "tetgen")
-            else:
-                alg = 1 if which == "gmsh" else 10
-                results: list = []
-
-                def run_gmsh(alg=alg, results=results):
-                    results.extend(_mesh_gmsh(P, F, pairs, ncell, seed_region, size, alg))
-                    return _compact(*results[0], mesh.region_names)
-
-                m2 = attempt(which, run_gmsh)  # its time includes the extra optimisation
-                if m2 is not None:
-                    polish(m2, which)
-                if len(results) > 1:
-                    m3 = attempt(which + "+opt", lambda r=results[1]: _compact(*r, mesh.region_names))
-                    if m3 is not None:
-                        polish(m3, which + "+opt")
+        notes: list[str] = []
+        which = "gmsh" if mesher == "auto" else mesher
+        cell_volume = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
+        m2 = attempt(which, lambda: _compact(*_mesh_cells(
+            P, F, pairs, ncell, seeds, seed_region, cell_volume, size, maxvol, mesher,
+            radius_edge, min_dihedral, notes), mesh.region_names))
+        if notes:
+            steps[-1]["fallbacks"] = notes
+        if m2 is not None:
+            polish(m2, which)
     if max_steps > 0 and not candidates:
         fixed, planar = _movable(mesh, mesh, planes)
         sm = attempt("smooth", lambda: smooth_interior(mesh, fixed, sweeps=max_steps, planar=planar))
         if sm is not None:
             candidates.append((sm, steps[-1]))
 
-    # Keep the best candidate, and only if it is better than the input and its worst
-    # tet is no worse than the input's.
+    # Keep the best candidate that passes the verification, and only if it is better than
+    # the input and its worst tet is no worse than the input's.
     current = mesh
-    best_score = score(in_stats)
     best_entry = None
-    for cand, entry in candidates:
-        if entry["min_dihedral"] >= in_stats["min_dihedral"] - 1e-9 and score(entry) > best_score + 1e-12:
-            current, best_score, best_entry = cand, score(entry), entry
+    eligible = [(score(e), i) for i, (_, e) in enumerate(candidates)
+                if e["min_dihedral"] >= in_stats["min_dihedral"] - 1e-9
+                and score(e) > score(in_stats) + 1e-12]
+    for _, i in sorted(eligible, reverse=True):
+        cand, entry = candidates[i]
+        ok, why, _ = check(cand)
+        if ok:
+            current, best_entry = cand, entry
+            break
+        entry["reason"] = why[:300]
     for _, entry in candidates:
         if entry is best_entry:
             entry.update(accepted=True, reason="best")
