@@ -155,10 +155,10 @@ def ftetwild_on_surface(verts, faces, edge: float):
 
 
 # ----------------------------------------------------------------------------- measures
-def surface_sections(mesh, z: float):
-    """Segments of the mesh's boundary surface cut by the plane at height z, (k, 2, 2)."""
-    s = mesh.surface()
-    tri = s.points[s.faces]
+def surface_sections(surface, z: float):
+    """Segments of a mesh's boundary surface (``mesh.surface()``) cut by the plane at
+    height z, (k, 2, 2)."""
+    tri = surface.points[surface.faces]
     d = tri[:, :, 2] - z
     cross = (d.min(axis=1) < 0) & (d.max(axis=1) > 0)
     tri, d = tri[cross], d[cross]
@@ -183,7 +183,7 @@ def _dense(segs, step):
     return a[rep] + t[:, None] * (b - a)[rep]
 
 
-def section_hausdorff(mesh, phantom, labels, zs, step):
+def section_hausdorff(surface, phantom, labels, zs, step):
     """Max over heights of the 2D Hausdorff distance between mesh and analytic sections."""
     import shapely
     from scipy.spatial import cKDTree
@@ -206,7 +206,7 @@ def section_hausdorff(mesh, phantom, labels, zs, step):
         if not ring_segs:
             continue
         a_pts = _dense(np.concatenate(ring_segs), step)
-        m_pts = _dense(surface_sections(mesh, z), step)
+        m_pts = _dense(surface_sections(surface, z), step)
         if len(m_pts) == 0:
             return float("inf")
         d1 = cKDTree(m_pts).query(a_pts)[0].max()
@@ -241,7 +241,7 @@ def void_points(phantom, void_id, stack, n=20000, seed=0, margin=0.01):
     return np.c_[xy[ok], z[ok]][:n]
 
 
-def void_fraction(mesh, phantom, void_id, stack, n=20000, seed=0):
+def void_fraction(surface, phantom, void_id, stack, n=20000, seed=0):
     """Fractions of the :func:`void_points` at the slice planes and between them that lie
     inside the mesh (fast winding number of its boundary; 0 when the cavity stays hollow)."""
     import igl
@@ -249,8 +249,8 @@ def void_fraction(mesh, phantom, void_id, stack, n=20000, seed=0):
     q = void_points(phantom, void_id, stack, n, seed)
     if len(q) == 0:
         return float("nan"), float("nan")
-    s = mesh.surface()
-    w = igl.fast_winding_number(np.ascontiguousarray(s.points), np.ascontiguousarray(s.faces), q)
+    w = igl.fast_winding_number(np.ascontiguousarray(surface.points),
+                                np.ascontiguousarray(surface.faces), q)
     inside = np.abs(w) > 0.5
     at = np.isin(q[:, 2], np.asarray(stack.z, float))
     return (float(inside[at].mean()) if at.any() else float("nan"),
@@ -263,6 +263,7 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
 
     t0 = time.perf_counter()
     q = tet_quality(mesh)
+    surf = mesh.surface()
     rep = verify(mesh, stack)
     p3 = rep["P3"].figures
     zs = stack.z
@@ -276,10 +277,10 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
         "slice_area_err": float(p3.get("max_area_rel_error", np.nan)),
         "slice_symdiff": float(p3.get("max_symdiff_rel", np.nan)),
         "verify": bool(rep.passed),
-        "hausdorff": (section_hausdorff(mesh, phantom, labels, mids[:: max(1, len(mids) // 30)],
+        "hausdorff": (section_hausdorff(surf, phantom, labels, mids[:: max(1, len(mids) // 30)],
                                         step=0.01 * float(np.ptp(stack.bounds[[0, 3]])))
                       if phantom is not None else None),
-        "void_inside": void_fraction(mesh, phantom, void_id, stack) if void_id else None,  # planes, between
+        "void_inside": void_fraction(surf, phantom, void_id, stack) if void_id else None,  # planes, between
     }
     print(f"  {name}: {seconds:.1f} s, {mesh.n_tets} tets (measured in {time.perf_counter() - t0:.1f} s)",
           file=sys.stderr, flush=True)

@@ -817,6 +817,9 @@ class _GmshWorker:
     def call(self, args: tuple, timeout: float) -> Any:
         """``_mesh_gmsh(*args)`` in the child; MeshingError on failure, crash or timeout
         (the child is then gone: make a new worker)."""
+        if not self.alive:  # never write to a dead child's pipe (SIGPIPE where not ignored)
+            self.close()
+            raise MeshingError(f"gmsh: the mesher process died (exit {self.proc.poll()})")
         try:
             self.req.send(args)
             if not self.out.poll(timeout):
@@ -834,8 +837,9 @@ class _GmshWorker:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait()
-        self.req.close()
-        self.out.close()
+        for conn in (self.req, self.out):
+            if not conn.closed:
+                conn.close()
 
     @property
     def alive(self) -> bool:
