@@ -257,3 +257,18 @@ def test_cli_reconstruct_tolerance(tmp_path, capsys):
                      "--tolerance", bad, "--no-progress"]) == 2
         assert "--tolerance must be a positive" in capsys.readouterr().err
     assert not (tmp_path / "b.vtu").exists()
+
+
+def test_cli_improve_bad_tolerance(tmp_path, capsys):
+    from slicefem.cli import main
+    from slicefem.io import write_contours
+    from slicefem.io.mesh import write_mesh
+
+    z = [0.0, 0.3]
+    stack = ContourStack.from_arrays(z, [[circle(1.0, 64)] for _ in z])
+    write_contours(stack, tmp_path / "c.json")
+    write_mesh(reconstruct(stack).mesh, tmp_path / "raw.vtu")
+    assert main(["improve", str(tmp_path / "raw.vtu"), "-o", str(tmp_path / "o.vtu"),
+                 "--contours", str(tmp_path / "c.json"), "--tolerance", "-0.1"]) == 2
+    assert "--tolerance must be a positive" in capsys.readouterr().err
+    assert not (tmp_path / "o.vtu").exists()
