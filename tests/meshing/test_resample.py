@@ -98,6 +98,15 @@ def test_square_keeps_its_corners():
     np.testing.assert_allclose(shapely.Polygon(q).area, 4.0, rtol=1e-12)
 
 
+def test_a_tight_smooth_bend_is_not_a_corner():
+    # Over the corner scale r = 2t = 0.1 a circle of radius 0.15 turns by 38 degrees, but
+    # evenly: no vertex is a corner (a square's corner turns 90 degrees at one point).
+    c = circle(0.15, 2000)
+    stack = ContourStack.from_arrays([0.0, 1.0], [[c], [c]])
+    _, rep = resampled(stack, 0.05)
+    assert rep["corners"] == 0
+
+
 def test_contours_coarser_than_the_spacing_are_left_as_they_are():
     coarse = circle(1.0, 24)  # edges 0.26 > the spacing 0.01
     fine = circle(1.0, 2000)

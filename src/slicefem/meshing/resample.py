@@ -8,9 +8,10 @@ replaces each contour by one whose vertices lie on the input polyline, spaced by
 length as close to ``s`` as the tolerance allows:
 
 1. **Corners stay.** A vertex whose turning angle, measured between the points at arc
-   distance ``r = min(2t, s/2)`` on either side, is at least ``corner_angle`` (and the
-   largest within ``r``) is kept as a fixed point; so is one vertex of a loop without
-   corners (the one that turns most).
+   distance ``r = min(2t, s/2)`` on either side, is at least ``corner_angle``, is the
+   largest within ``r``, and is concentrated at the vertex (at least half of it is
+   left at distance ``r / 4``, where a smooth bend keeps a quarter) is kept as a fixed
+   point; so is one vertex of a loop without corners (the one that turns most).
 2. **Spacing.** Each run between fixed points is cut into ``round(length / s)`` equal
    arcs (at least three per loop). A run that would get as many vertices as the input
    has there keeps the input's: resampling never adds points to a contour already
@@ -190,7 +191,9 @@ def _corners(loop: NDArray, u: NDArray, r: float,
     """Indices of the fixed vertices (sorted) and how many are corners: the corners, or
     the most turning vertex if there is none."""
     theta = _turning(loop, u, r)
-    cand = np.flatnonzero(theta >= corner_angle)
+    # a corner turns within much less than r; a smooth bend of that angle turns 4x less
+    # over r / 4 (ratio 1/4), a corner about as much (ratio 1)
+    cand = np.flatnonzero((theta >= corner_angle) & (_turning(loop, u, r / 4) >= 0.5 * theta))
     if not len(cand):
         return np.array([int(np.argmax(theta))]), 0
     length = u[-1]
