@@ -56,7 +56,7 @@ def build_stacks(quick: bool, names: list[str] | None):
     tooth = phantoms.get("tooth")
     st = tooth.stack() if quick else tooth.stack(points_per_contour=192)
     pulp = tooth.labels.index("pulp") + 1
-    tols = (0.03, 0.1) if quick else (0.01, 0.03, 0.1, 0.3)
+    tols = (0.01, 0.03, 0.1) if quick else (0.01, 0.03, 0.1, 0.3)
     out.append(("tooth (enamel+dentin, pulp void)", select(st, voids=["pulp"]), tooth, pulp, 0.1, tols))
     cyl = phantoms.get("cylinder")
     out.append(("cylinder phantom", cyl.stack(), cyl, None, 0.2, ()))
@@ -287,7 +287,89 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
     return row
 
 
-def run_stack(title, stack, phantom, void_id, pixel, quick, tolerances=()):
+def douglas_peucker(stack, tol, min_points=8):
+    """The contours simplified by Douglas–Peucker within ``tol``, as the library did before
+    the resampler (``improve.simplify_stack``): shapely, topology kept per contour, at
+    least ``min_points`` per contour, the DP tolerance halved until the measured deviation
+    (the same Hausdorff measure as the resampler's) is within ``tol``."""
+    import shapely
+
+    from slicefem.contours import ContourStack
+    from slicefem.meshing.resample import hausdorff
+
+    t = tol
+    for _ in range(6):
+        loops, dev = [], 0.0
+        for s in stack.slices:
+            out = []
+            for lp in s.loops:
+                q = np.asarray(shapely.simplify(shapely.LinearRing(lp), t,
+                                                preserve_topology=True).coords)[:-1]
+                if len(q) < min_points:
+                    q = lp[np.linspace(0, len(lp), min(min_points, len(lp)), endpoint=False).astype(int)]
+                dev = max(dev, hausdorff(lp, q, tol / 4))
+                out.append(q)
+            loops.append(out)
+        try:
+            new = ContourStack.from_arrays(stack.z, loops, [list(s.labels) for s in stack.slices],
+                                           units=stack.units, label_order=stack.labels)
+        except ValueError:
+            t /= 2
+            continue
+        if dev <= tol:
+            return new, dev
+        t /= 2
+    return stack, 0.0
+
+
+def tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances):
+    """What a tolerance buys: for each fraction f of the median slice spacing h, the
+    contours may move by f·h, by Douglas–Peucker (old) and by resampling towards the
+    slice spacing (new, what ``improve(..., tolerance=f·h)`` does): the raw reconstruction
+    of the new contours and its improvement. Slice error and ``verify`` are against the
+    INPUT stack (so they show the deviation); ``verify_own`` against the new contours."""
+    from slicefem.meshing.improve import improve
+    from slicefem.meshing.reconstruct import reconstruct
+    from slicefem.meshing.resample import resampled
+    from slicefem.meshing.verify import verify
+
+    rows = []
+    h = float(np.median(np.diff(stack.z)))
+    for frac in tolerances:
+        for how in ("DP", "resampled"):
+            t0 = time.perf_counter()
+            try:
+                if how == "DP":
+                    new, dev = douglas_peucker(stack, frac * h)
+                else:
+                    new, rep_r = resampled(stack, frac * h)
+                    dev = rep_r["deviation"]
+                t_mod = time.perf_counter() - t0
+                raw_t = reconstruct(new, verify=False).mesh
+                t_rec = time.perf_counter() - t0
+                imp_t, rep_t = improve(raw_t, new)
+                t_imp = time.perf_counter() - t0
+            except Exception as err:  # a failing variant is reported, not fatal
+                rows.append({"method": f"ours, {how} tol {frac:g}·h",
+                             "error": f"{type(err).__name__}: {str(err)[:120]}"})
+                continue
+            print(f"#   {how} tol {frac:g}·h: {new.n_points} points, deviation {dev:.3g}, "
+                  f"{t_imp:.0f} s", file=sys.stderr, flush=True)
+            for name, mesh, secs in (("raw", raw_t, t_rec), ("improved", imp_t, t_imp)):
+                row = measure(f"ours {name}, {how} tol {frac:g}·h", mesh, secs, stack, phantom,
+                              void_id, labels)
+                row.update(tolerance=frac * h, deviation=dev, how=how, stage=name,
+                           points=new.n_points, input_points=stack.n_points,
+                           modify_s=t_mod, verify_own=bool(verify(mesh, new).passed))
+                if name == "improved":
+                    row.update(bound_radius_ratio=rep_t.bound.get("radius_ratio"),
+                               bound_min_dihedral=rep_t.bound.get("min_dihedral"),
+                               geometry_kept=bool(rep_t.geometry.get("kept")))
+                rows.append(row)
+    return rows
+
+
+def run_stack(title, stack, phantom, void_id, pixel, quick, tolerances=(), tolerance_only=False):
     from baselines import rasterised_pipeline
 
     from slicefem.meshing.improve import improve
@@ -299,6 +381,12 @@ def run_stack(title, stack, phantom, void_id, pixel, quick, tolerances=()):
     raw = reconstruct(stack, verify=False).mesh  # verified below, with every method
     t_raw = time.perf_counter() - t
     rows.append(measure("ours raw", raw, t_raw, stack, phantom, void_id, labels))
+    rows[-1].update(tolerance=0.0, deviation=0.0, stage="raw", points=stack.n_points)
+    if tolerance_only:
+        rows += tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances)
+        for r in rows:
+            r["stack"] = title
+        return rows
     t = time.perf_counter()
     imp, rep = improve(raw, stack)
     t_imp = time.perf_counter() - t
@@ -306,23 +394,10 @@ def run_stack(title, stack, phantom, void_id, pixel, quick, tolerances=()):
     row["bound_min_wedge"] = rep.bound.get("min_wedge")
     row["bound_radius_ratio"] = rep.bound.get("radius_ratio")
     row["bound_min_dihedral"] = rep.bound.get("min_dihedral")
-    row["tolerance"], row["deviation"] = 0.0, 0.0
+    row["tolerance"], row["deviation"], row["stage"] = 0.0, 0.0, "improved"
     row["geometry_kept"] = bool(rep.geometry.get("kept"))
     rows.append(row)
-    h = float(np.median(np.diff(stack.z)))
-    for frac in tolerances:
-        # What a tolerance buys: the contours may move by frac × the slice spacing; the
-        # slice error and verify are measured against the INPUT stack (so they show it).
-        t = time.perf_counter()
-        imp_t, rep_t = improve(raw, stack, tolerance=frac * h)
-        row = measure(f"ours improved, tol {frac:g}·h", imp_t, t_raw + time.perf_counter() - t,
-                      stack, phantom, void_id, labels)
-        row.update(tolerance=frac * h, deviation=rep_t.deviation,
-                   bound_radius_ratio=rep_t.bound.get("radius_ratio"),
-                   bound_min_dihedral=rep_t.bound.get("min_dihedral"),
-                   verify_simplified=bool(rep_t.verification and rep_t.verification["passed"]),
-                   geometry_kept=bool(rep_t.geometry.get("kept")))
-        rows.append(row)
+    rows += tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances)
     t = time.perf_counter()
     try:
         mc_tg, _ = rasterised_pipeline(stack, pixel)
@@ -387,23 +462,27 @@ def markdown(rows):
 
 
 def tolerance_table(rows):
-    """Per stack with tolerance rows: deviation allowed / achieved against the quality
-    reached and the bound the kept (simplified) geometry allows."""
-    sel = [r for r in rows if "error" not in r and r.get("tolerance") is not None
-           and any(q.get("stack") == r["stack"] and str(q.get("method", "")).startswith("ours improved, tol")
-                   for q in rows)]
+    """Per stack with tolerance rows: deviation allowed / achieved, by Douglas–Peucker and
+    by resampling, against the quality of the raw and improved meshes, the bound the kept
+    (modified) geometry allows, and the time."""
+    stacks = {r["stack"] for r in rows if r.get("how")}
+    sel = [r for r in rows if "error" not in r and r.get("stack") in stacks
+           and r.get("tolerance") is not None]
     if not sel:
         return ""
-    lines = ["| stack | deviation allowed | achieved | tets | min dih. (°) | 1% dih. (°) | "
-             "min radius ratio | kept geometry allows: radius ratio / min dih. (°) | slice area err vs input |"
-             " verify (simplified input) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| stack | contours | deviation allowed | achieved | points | mesh | tets | "
+             "min dih. (°) | 1% dih. (°) | min radius ratio | kept geometry allows: radius "
+             "ratio / min dih. (°) | time (s) | slice area err vs input | verify (own contours) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sel:
         lines.append(
-            f"| {r['stack']} | {r['tolerance']:.3g} | {fmt(r['deviation'], '{:.3g}')} | {r['n_tets']} | "
-            f"{r['min_dihedral']:.2f} | {r['p1_dihedral']:.2f} | {r['min_radius_ratio']:.3g} | "
+            f"| {r['stack']} | {r.get('how', 'input')} | {r['tolerance']:.3g} | "
+            f"{fmt(r['deviation'], '{:.3g}')} | {fmt(r.get('points'), '{}')} | {r.get('stage', '')} | "
+            f"{r['n_tets']} | {r['min_dihedral']:.2f} | {r['p1_dihedral']:.2f} | "
+            f"{r['min_radius_ratio']:.3g} | "
             f"{fmt(r.get('bound_radius_ratio'), '{:.3g}')} / {fmt(r.get('bound_min_dihedral'), '{:.2f}')} | "
-            f"{fmt(r['slice_area_err'], '{:.1e}')} | {fmt(r.get('verify_simplified', r['verify']))} |")
+            f"{r['time_s']:.1f} | {fmt(r['slice_area_err'], '{:.1e}')} | "
+            f"{fmt(r.get('verify_own', r['verify']))} |")
     return "\n".join(lines)
 
 
@@ -442,26 +521,38 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="small inputs, a few minutes")
     ap.add_argument("--cases", help="comma-separated substrings of the stacks to run")
+    ap.add_argument("--tolerance-only", action="store_true",
+                    help="only the raw mesh and the tolerance rows (files *_tolerance*)")
     args = ap.parse_args(argv)
     out_dir = Path(os.environ.get("SLICEFEM_BENCH_OUT", ROOT / "benchmarks" / "results"))
     stem = "fe_ready_quick" if args.quick else "fe_ready"
+    if args.tolerance_only:
+        stem = stem.replace("fe_ready", "fe_ready_tolerance")
     rows = []
     t_all = time.perf_counter()
     for title, stack, phantom, void_id, pixel, tols in build_stacks(args.quick, args.cases.split(",") if args.cases else None):
         print(f"# {title}", file=sys.stderr, flush=True)
-        rows += run_stack(title, stack, phantom, void_id, pixel, args.quick, tols)
+        if args.tolerance_only and not tols:
+            continue
+        rows += run_stack(title, stack, phantom, void_id, pixel, args.quick, tols,
+                          args.tolerance_only)
     md = markdown(rows)
     tt = tolerance_table(rows)
     text = ("# FE-ready meshes side by side\n\n" + md + "\n\n"
             "Time of *ours improved* includes the reconstruction. Targets (issue 6): min dihedral "
             ">= 10°, 1st percentile >= 25°, slice sections exact (area error and symmetric "
-            "difference ~1e-12), verify passing, void empty. Rows *tol f·h*: improve with the "
-            "contours allowed to move by f × the median slice spacing h; their slice error and "
-            "verify are against the input stack, so they show the deviation.\n"
-            + ("\n## What a tolerance buys\n\n" + tt + "\n\nThe first row of a stack is *ours "
-               "improved* with the geometry kept (deviation 0). *Kept geometry allows*: the best "
-               "radius ratio / min dihedral angle any tet on the worst kept facet triangle can "
-               "have (`geometric_bound`).\n" if tt else "")
+            "difference ~1e-12), verify passing, void empty. Rows *DP / resampled tol f·h*: the "
+            "contours allowed to move by f × the median slice spacing h, by Douglas–Peucker "
+            "(old) or by resampling towards the slice spacing (new, `improve(..., tolerance=)`), "
+            "then reconstructed (raw) and improved; their time includes the contour change and "
+            "the reconstruction; their slice error and verify are against the input stack, so "
+            "they show the deviation.\n"
+            + ("\n## What a tolerance buys\n\n" + tt + "\n\nRows *input*: the exact input "
+               "(deviation 0). *Achieved*: the measured symmetric Hausdorff distance between "
+               "the input and the new contours. *Kept geometry allows*: the best radius ratio / "
+               "min dihedral angle any tet on the worst kept facet triangle can have "
+               "(`geometric_bound`). *Verify (own contours)*: against the contours the mesh "
+               "was made from.\n" if tt else "")
             + f"\nWhole run: {time.perf_counter() - t_all:.0f} s.\n")
     from slicefem._atomic import atomic_path
 
