@@ -27,6 +27,8 @@ name                       what it stresses
                            voxel size (as from a CT): near-degenerate, not exactly degenerate
 ``lattice_shift``          marching-squares diamonds moving diagonally by 3 voxels per slice:
                            equal parallel contour edges one above the other (rectangles)
+``pixel_gap_cap``          a two-voxel cap over a one-voxel gap between two towers (the CT
+                           tooth's top slice)
 ``fine_contours``          2,000-point contours (the quadratic slab case without interior
                            points)
 ``thin_slices``            slices 0.001 × the diameter apart
@@ -357,6 +359,22 @@ def _lattice_shift(r: float = 5.0, step: int = 3, n_slices: int = 4, pixel: floa
                                     source="case:lattice_shift")
 
 
+def _pixel_gap_cap(pixel: float = 0.9570312, spacing: float = 1.5, n_below: int = 2
+                   ) -> ContourStack:
+    from slicefem.io.volumes import contours_from_labels
+    from slicefem.volume import ImageVolume
+
+    vol = np.zeros((7, 6, n_below + 1), np.uint8)
+    vol[2, 3, :n_below] = 1          # a lone voxel: a diamond
+    vol[4, 2:4, :n_below] = 1        # two voxels across: a hexagon
+    vol[3:5, 3, n_below] = 1         # the cap: over the gap and half the hexagon
+    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
+                      np.array([153 * pixel, 71 * pixel, 0.0]), "label")
+    st = contours_from_labels(img, labels={"tooth": 1})
+    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices],
+                                    source="case:pixel_gap_cap")
+
+
 def _fine_contours(n_points: int = 2000, n_slices: int = 3, spacing: float = 0.3
                    ) -> ContourStack:
     loops = [[circle(1.0 - 0.05 * k, n_points, phase=0.3 * k / n_points)]
@@ -438,6 +456,12 @@ _NOTES = {
                    "all came out positive, so no Steiner points were added, and the angle "
                    "sums at its collapsed mid-slab quad failed P5/P6 (in the whole tooth "
                    "others were negative once centred, P1): every kept sliver is broken",
+    "pixel_gap_cap": "the last slice's hexagon lies over a one-voxel gap between a lone "
+                     "voxel and the hexagon it overlaps, its end vertex right above the lone "
+                     "voxel's corner: the triangle there takes that corner (another "
+                     "component) as apex unless a void point sits in the gap, one voxel "
+                     "(under half the slab height) from both: two components, and the cap "
+                     "must be whole (P3)",
 }
 
 
@@ -464,6 +488,7 @@ CASES: dict[str, Case] = {c.name: c for c in [
     _case("pixel_mask", _pixel_mask, 1, 0, "staircase contours of a drifting ellipse mask"),
     _case("lattice_mask", _lattice_mask, 1, 0, ""),
     _case("lattice_shift", _lattice_shift, 1, 0, ""),
+    _case("pixel_gap_cap", _pixel_gap_cap, 2, (0, 0), ""),
     _case("fine_contours", _fine_contours, 1, 0, "three 2,000-point circles", slow=True),
     _case("thin_slices", _thin_slices, 1, 0, "slices 0.002 apart under a diameter of 2"),
     _case("far_coordinates", _far_coordinates, 1, 0, "a cone shifted to x, -y, z ≈ 1e6"),

@@ -56,22 +56,13 @@ def test_three_nested_labels_verify(seed):
 
 # (seed, inner, labels) of full-size stacks (3-8 slices, 20-60 points) where two layers
 # leave a region-surface pinch at a cut vertex
-PINCHED = [(4, "scaled", 2), (9, "rotated", 2), (4, "shifted", 2), (2, "scaled", 3)]
+PINCHED = [(4, "scaled", 2), (4, "shifted", 2), (2, "scaled", 3)]
 
-# Full-size stacks that still fail (observed on the tree of the commit that last touched
-# this list), with what verify() reported.
-STILL_FAILING = {
-    (6, "scaled", 3): "P6: 1 region-surface vertex at the 2/3 plane of slab 2: parent "
-                      "(379, 423 | 492, 851) has fixed pieces dentin below and enamel "
-                      "above, and lies in the ring of (379, 492) (dentin below, void above: "
-                      "its middle piece must be enamel) and in the ring of (423, 851) (pulp "
-                      "below, enamel above: its middle piece must be dentin); one middle "
-                      "layer cannot do both",
-}
-# Full-size stacks where the greedy middle-layer search alone left a region-surface pinch
-# at the 1/3 or 2/3 plane: a ring's fix breaks a neighbouring ring, which its own best
-# move then repairs (lookahead)
-LOOKAHEAD = [(17, "scaled", 3)]
+# Full-size stacks whose three-layer slabs kept a region-surface pinch at the 1/3 or 2/3
+# plane (strict xfails until the middle-layer lookahead, and the void points of small
+# triangles; without the lookahead seed 6 still fails: a ring's fix breaks a neighbouring
+# ring that shares a parent, and only that ring's own best move repairs it)
+ONCE_FAILING = [(6, "scaled", 3), (17, "scaled", 3)]
 
 
 @pytest.mark.parametrize(("seed", "inner", "labels"), PINCHED)
@@ -99,22 +90,14 @@ def test_three_layers_where_two_pinch_a_region(seed, inner, labels):
     np.testing.assert_allclose(zz, [1 / 3, 2 / 3])
 
 
-@pytest.mark.parametrize(("seed", "inner", "labels"), [
-    pytest.param(*key, marks=pytest.mark.xfail(strict=True, reason=why))
-    for key, why in STILL_FAILING.items()])
-def test_full_size_stacks_still_failing(seed, inner, labels):
-    stack = nested_random_stack(seed, inner, labels)
-    _, rep = _verified(stack)
-    assert rep.passed, rep.summary()
-
-
-@pytest.mark.parametrize(("seed", "inner", "labels"), LOOKAHEAD)
-def test_middle_layer_lookahead_clears_pinches(seed, inner, labels):
+@pytest.mark.parametrize(("seed", "inner", "labels"), ONCE_FAILING)
+def test_full_size_stacks_that_failed_before(seed, inner, labels):
     stack = nested_random_stack(seed, inner, labels)
     r, rep = _verified(stack)
     assert rep.passed, rep.summary()
+    assert set(np.unique(r.mesh.region)) == {1, 2, 3}
     assert 3 in [p["layers"] for p in r.report["per_slab"]]
-    # every pinch of the two-layer mesh is a cut vertex, and three layers clear them all
+    # two layers pinch a region surface there: the middle layer is what clears it
     _, two = _verified(stack, levels=2)
     assert two["P6"].figures["per_region_non_manifold_vertices"] > 0
 

@@ -264,8 +264,12 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
                  ) -> NDArray[np.float64]:
     """Circumcentres ``c`` of ``donor``'s in-domain triangles where ``target`` lacks a
     nested solid the donor has there (target region id at ``c`` < the triangle's, since
-    ``U_j = {id >= j}``; void = 0), at least ``spacing / 2`` from the target's contours,
-    thinned to one per cell of a ``spacing / 2`` grid (deterministic).
+    ``U_j = {id >= j}``; void = 0), at least ``spacing / 2`` from the target's contours
+    (half the triangle's circumradius for a triangle whose circumradius is under
+    ``spacing / 2``: pixel contours under thick slices have one-pixel gaps, and a small
+    triangle above such a gap whose nearest target vertex lies in another component
+    would otherwise leave a hole in a cap), thinned to one per cell of a ``spacing / 2``
+    grid (deterministic).
 
     Inserted into the target slice they become the apex of the donor triangle's slab
     tet: a region (or an inner label) with no partner then ends at mid-slab instead of
@@ -278,14 +282,17 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
         return np.empty((0, 2))
     cc = circumcentres(donor.xy[tri])
     ok = np.isfinite(cc).all(1)
-    cc, fill = cc[ok], fill[ok]
+    cc, fill, tri = cc[ok], fill[ok], tri[ok]
     # the circumcentre must lie in the same nested solid of the donor as its triangle
     fd = donor_slice.region_at(cc[:, 0], cc[:, 1])
     ft = target.region_at(cc[:, 0], cc[:, 1])
-    cc = cc[(fd >= fill) & (ft < fill)]
+    sel = (fd >= fill) & (ft < fill)
+    cc, tri = cc[sel], tri[sel]
     if len(cc) == 0:
         return cc
-    cc = cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing]
+    rad = np.linalg.norm(cc - donor.xy[tri[:, 0]], axis=1)
+    clear = VOID_CLEARANCE * np.where(rad < VOID_CLEARANCE * spacing, rad, spacing)
+    cc = cc[_contour_distance(target, cc, spacing) >= clear]
     return _thinned(cc, spacing)
 
 
