@@ -14,10 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from slicefem.contours import Slice
+from slicefem.meshing.verify import _n_components
 
 __all__ = ["EXTERNAL", "CONTOUR", "INTERNAL", "SliceClasses", "classify_slice", "edge_keys"]
 
@@ -151,8 +150,8 @@ def classify_slice(
     inner = count == 2
     # -- fills: components of triangles across non-contour edges
     link = inner & ~is_contour
-    g = coo_matrix((np.ones(int(link.sum())), (t0[link], t1[link])), shape=(T, T))
-    n_comp, comp = connected_components(g, directed=False)
+    comp = _n_components(T, t0[link], t1[link])
+    n_comp = int(comp.max()) + 1 if T else 0
     fill_comp = np.full(n_comp, -1, dtype=np.int64)
     rk = tri_keys(ref_tri, n)
     ro = np.argsort(rk)
@@ -205,15 +204,14 @@ def classify_slice(
         vert_cls[j - 1] = np.where(vmin >= j, INTERNAL, np.where(vmax >= j, CONTOUR, EXTERNAL))
         # blobs: components of U_j triangles across edges with U_j on both sides
         link = inner & sa & sb
-        g = coo_matrix((np.ones(int(link.sum())), (t0[link], t1[link])), shape=(T, T))
-        _, tcomp = connected_components(g, directed=False)
+        tcomp = _n_components(T, t0[link], t1[link])
         solid_t = np.flatnonzero(st)
         labels, blob_t = np.unique(tcomp[solid_t], return_inverse=True)
         vert_blob[j - 1, tri[solid_t].ravel()] = np.repeat(blob_t, 3)
         n_blobs.append(len(labels))
         polys = [g_ for r, g_ in regions.items() if r >= j]
-        blob_polygons.append(_blob_polygons(polys, xy, tri[solid_t], blob_t, len(labels)))
         lp = shapely.union_all(polys) if polys else shapely.Polygon()
+        blob_polygons.append(_blob_polygons(lp, xy, tri[solid_t], blob_t, len(labels)))
         shapely.prepare(lp)
         level_polygons.append(lp)
     return SliceClasses(n, tri, key, tri_fill, edge_key, tri_cls, edge_cls, vert_cls,
@@ -230,11 +228,10 @@ def circumcentres(p: NDArray[np.float64]) -> NDArray[np.float64]:
     return a + np.c_[(ca[:, 1] * b2 - ba[:, 1] * c2) / d, (ba[:, 0] * c2 - ca[:, 0] * b2) / d]
 
 
-def _blob_polygons(polys, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202
+def _blob_polygons(solid, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202
     """Polygon of each blob: the part of the solid containing its largest triangle."""
     if n_blobs == 0:
         return []
-    solid = shapely.union_all(polys)
     parts = list(getattr(solid, "geoms", [solid]))
     p = xy[tri]
     d1, d2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]

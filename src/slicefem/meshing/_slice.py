@@ -26,6 +26,7 @@ import numpy as np
 import shapely
 import triangle
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from slicefem.contours import ContourStack, Slice
 
@@ -100,8 +101,8 @@ def _frame(stack: ContourStack, k: int, spacing: float) -> NDArray[np.float64]:
     return centre + radius * np.c_[np.cos(t), np.sin(t)]
 
 
-def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
-                 ) -> NDArray[np.float64]:
+def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
+                 tree: cKDTree | None = None) -> NDArray[np.float64]:
     """Graded, jittered hexagonal grids of Steiner points (regions, holes, gaps and the
     exterior alike, inside the frame): spacing ``spacing`` up to ``GRADE_BAND * spacing``
     from the contours, then doubling each time the distance doubles, at most
@@ -109,9 +110,9 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
     frame or to a point of a finer grid. The number of Steiner points is then of the
     order of the contour points (times the levels), not of the area over
     ``spacing**2``. Rotated, shifted and jittered per slice so that no xy position
-    repeats from slice to slice."""
-    from scipy.spatial import cKDTree
-
+    repeats from slice to slice. ``tree``: :func:`_contour_tree` of ``sl`` at
+    ``spacing``, if already built."""
+    tree = _contour_tree(sl, spacing) if tree is None else tree
     rng = np.random.default_rng([JITTER_SEED, k])
     pts = np.concatenate(sl.loops)
     lo, hi = pts.min(0), pts.max(0)
@@ -136,7 +137,7 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
         g = np.c_[x.ravel(), y.ravel()]
         g += rng.uniform(-JITTER, JITTER, g.shape) * step
         g = g[shapely.contains_xy(frame_poly, g[:, 0], g[:, 1])]
-        d = _contour_distance(sl, g, spacing)
+        d, _ = tree.query(g, k=1)
         g = g[(d >= d_min) & (d < d_max)]
         g = g[shapely.distance(shapely.points(g), frame_ring) >= 0.5 * step]
         if kept and len(g):
@@ -147,14 +148,15 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int
 
 
 def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float64],
-                 spacing: float, k: int = 0, quality: bool = False) -> SlicePoints:
+                 grid: NDArray[np.float64], spacing: float, k: int = 0,
+                 quality: bool = False) -> SlicePoints:
+    """Triangle's conforming Delaunay of the contours, the frame, ``extra`` points and
+    the ``grid`` points at least ``spacing / 2`` from them (with ``quality``: an empty
+    grid, and Triangle's refinement instead)."""
     loops = sl.loops
     n_c = np.array([len(lp) for lp in loops], dtype=np.int64)
     start = np.r_[0, np.cumsum(n_c)[:-1]]
-    grid = np.empty((0, 2)) if quality else _grid_points(sl, frame, spacing, k)
     if len(extra) and len(grid):
-        from scipy.spatial import cKDTree
-
         d, _ = cKDTree(extra.reshape(-1, 2)).query(grid, k=1)
         grid = grid[d >= 0.5 * spacing]
     xy = np.concatenate([*loops, frame, extra.reshape(-1, 2), grid])
@@ -225,11 +227,9 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
     )
 
 
-def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
-    """Distance from points ``q`` to the contours of ``sl`` (edges sampled at
-    ``spacing / 4``; exact to within that)."""
-    from scipy.spatial import cKDTree
-
+def _contour_tree(sl: Slice, spacing: float) -> cKDTree:
+    """KD-tree of the contours of ``sl`` sampled at ``spacing / 4``: its distances are
+    exact to within that."""
     dense = []
     for lp in sl.loops:
         nxt = np.roll(lp, -1, axis=0)
@@ -237,7 +237,14 @@ def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float) -> NDAr
         i = np.repeat(np.arange(len(lp)), n)
         t = (np.arange(int(n.sum())) - (np.cumsum(n) - n)[i]) / n[i]  # k / m on each edge
         dense.append(lp[i] + t[:, None] * (nxt[i] - lp[i]))
-    d, _ = cKDTree(np.concatenate(dense)).query(q, k=1)
+    return cKDTree(np.concatenate(dense))
+
+
+def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float,
+                      tree: cKDTree | None = None) -> NDArray[np.float64]:
+    """Distance from points ``q`` to the contours of ``sl`` (within ``spacing / 4``);
+    ``tree``: :func:`_contour_tree` of ``sl`` at ``spacing``, if already built."""
+    d, _ = (_contour_tree(sl, spacing) if tree is None else tree).query(q, k=1)
     return d
 
 
@@ -246,8 +253,6 @@ def _thinned(q: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
     within ``DUPLICATE * spacing`` of an earlier kept one (near-equal points, e.g. the
     rounded circumcentres of a regular polygon's triangles, can straddle a cell border;
     they would make slivers that no Steiner point breaks). Deterministic, order kept."""
-    from scipy.spatial import cKDTree
-
     cell = np.floor(q / (0.5 * spacing)).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
     q = q[np.sort(first)]
@@ -260,8 +265,8 @@ def _thinned(q: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
     return q[~drop]
 
 
-def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing: float
-                 ) -> NDArray[np.float64]:
+def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing: float,
+                 tree: cKDTree | None = None) -> NDArray[np.float64]:
     """Circumcentres ``c`` of ``donor``'s in-domain triangles where ``target`` lacks a
     nested solid the donor has there (target region id at ``c`` < the triangle's, since
     ``U_j = {id >= j}``; void = 0), at least ``spacing / 2`` from the target's contours
@@ -273,7 +278,8 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
 
     Inserted into the target slice they become the apex of the donor triangle's slab
     tet: a region (or an inner label) with no partner then ends at mid-slab instead of
-    leaving a terrace or a zero-volume sheet."""
+    leaving a terrace or a zero-volume sheet. ``tree``: :func:`_contour_tree` of
+    ``target`` at ``spacing``, if already built."""
     from slicefem.meshing._classify import circumcentres
 
     keep_t = donor.tri_fill > 0
@@ -292,12 +298,12 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
         return cc
     rad = np.linalg.norm(cc - donor.xy[tri[:, 0]], axis=1)
     clear = VOID_CLEARANCE * np.where(rad < VOID_CLEARANCE * spacing, rad, spacing)
-    cc = cc[_contour_distance(target, cc, spacing) >= clear]
+    cc = cc[_contour_distance(target, cc, spacing, tree) >= clear]
     return _thinned(cc, spacing)
 
 
-def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
-                   ) -> NDArray[np.float64]:
+def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0,
+                   tree: cKDTree | None = None) -> NDArray[np.float64]:
     """Boissonnat–Geiger neighbour Voronoi vertices (spec Step 1b-1) for ``target``.
 
     The donor's contours alone are triangulated (constrained Delaunay of the contour
@@ -306,7 +312,8 @@ def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
     same fill class but inside a higher one of ``target`` (``U_j = {id >= j}``) is a
     medial-axis point of a donor gap or concavity above a solid of the target. Kept at
     least ``VOID_CLEARANCE * spacing`` from the target's contours, one per cell of a
-    ``spacing / 2`` grid (deterministic)."""
+    ``spacing / 2`` grid (deterministic). ``tree``: :func:`_contour_tree` of ``target``
+    at ``spacing``, if already built."""
     from slicefem.meshing._classify import circumcentres
 
     loops = donor_slice.loops
@@ -329,7 +336,7 @@ def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
     cc = cc[(fd == fill) & (ft > fill)]
     if len(cc) == 0:
         return cc
-    cc = _thinned(cc[_contour_distance(target, cc, spacing) >= VOID_CLEARANCE * spacing],
+    cc = _thinned(cc[_contour_distance(target, cc, spacing, tree) >= VOID_CLEARANCE * spacing],
                   spacing)
     # Medial axes of symmetric gaps are exact lines of symmetry: jitter like the grid so
     # that the points stay in general position with the contour points of both slices.
@@ -366,21 +373,25 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
     """
     spacing = _spacing(stack, size)
     frames = [_frame(stack, k, spacing[k]) for k in range(stack.n_slices)]
-    first = [_triangulate(sl, frames[k], np.empty((0, 2)), spacing[k], k, quality)
+    # one contour tree and one grid per slice, shared by both passes
+    trees = [_contour_tree(sl, spacing[k]) for k, sl in enumerate(stack.slices)]
+    grids = [np.empty((0, 2)) if quality else _grid_points(sl, frames[k], spacing[k], k, trees[k])
+             for k, sl in enumerate(stack.slices)]
+    first = [_triangulate(sl, frames[k], np.empty((0, 2)), grids[k], spacing[k], k, quality)
              for k, sl in enumerate(stack.slices)]
     if not void_points or stack.n_slices < 2:
         return first
     out = []
     for k, sl in enumerate(stack.slices):
         nbr = [j for j in (k - 1, k + 1) if 0 <= j < stack.n_slices]
-        extra = [_void_points(first[j], stack.slices[j], sl, spacing[k]) for j in nbr]
+        extra = [_void_points(first[j], stack.slices[j], sl, spacing[k], trees[k]) for j in nbr]
         if medial_points:
-            extra += [_medial_points(stack.slices[j], sl, spacing[k], k) for j in nbr]
+            extra += [_medial_points(stack.slices[j], sl, spacing[k], k, trees[k]) for j in nbr]
         extra = np.concatenate(extra) if extra else np.empty((0, 2))
         if len(extra):
             # drop points that repeat (both neighbours may propose the same circumcentre)
             extra = _thinned(extra, spacing[k])
-            out.append(_triangulate(sl, frames[k], extra, spacing[k], k, quality))
+            out.append(_triangulate(sl, frames[k], extra, grids[k], spacing[k], k, quality))
         else:
             out.append(first[k])
     return out

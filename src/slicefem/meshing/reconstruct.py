@@ -31,8 +31,6 @@ import numba
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from slicefem._errors import InputError, MeshingError, SlicefemWarning, VerificationError
 from slicefem.contours import ContourStack
@@ -63,6 +61,7 @@ from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._subdivide import cross_edges, pieces, pieces3
 from slicefem.meshing.resample import resampled
+from slicefem.meshing.verify import _n_components
 
 __all__ = ["Reconstruction", "reconstruct"]
 
@@ -183,8 +182,7 @@ def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses, j: int)
     n = nb_a + nb_b
     if n == 0:
         return np.full(CA.n + CB.n, -1, np.int64)
-    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    _, comp = connected_components(g, directed=False)
+    comp = _n_components(n, np.array(rows, np.int64), np.array(cols, np.int64))
     blob = np.r_[CA.vert_blob[j], np.where(CB.vert_blob[j] >= 0, CB.vert_blob[j] + nb_a, -1)]
     return np.where(blob >= 0, comp[np.maximum(blob, 0)], -1).astype(np.int64)
 
