@@ -137,11 +137,13 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
         g = np.c_[x.ravel(), y.ravel()]
         g += rng.uniform(-JITTER, JITTER, g.shape) * step
         g = g[shapely.contains_xy(frame_poly, g[:, 0], g[:, 1])]
-        d, _ = tree.query(g, k=1)
+        # the search stops at d_max (inf beyond: dropped either way)
+        d, _ = tree.query(g, k=1, distance_upper_bound=d_max)
         g = g[(d >= d_min) & (d < d_max)]
         g = g[shapely.distance(shapely.points(g), frame_ring) >= 0.5 * step]
         if kept and len(g):
-            near, _ = cKDTree(np.concatenate(kept)).query(g, k=1)
+            near, _ = cKDTree(np.concatenate(kept)).query(g, k=1,
+                                                          distance_upper_bound=0.25 * step)
             g = g[near >= 0.25 * step]
         kept.append(g)
     return np.concatenate(kept)
@@ -241,10 +243,13 @@ def _contour_tree(sl: Slice, spacing: float) -> cKDTree:
 
 
 def _contour_distance(sl: Slice, q: NDArray[np.float64], spacing: float,
-                      tree: cKDTree | None = None) -> NDArray[np.float64]:
-    """Distance from points ``q`` to the contours of ``sl`` (within ``spacing / 4``);
-    ``tree``: :func:`_contour_tree` of ``sl`` at ``spacing``, if already built."""
-    d, _ = (_contour_tree(sl, spacing) if tree is None else tree).query(q, k=1)
+                      tree: cKDTree | None = None, bound: float = np.inf
+                      ) -> NDArray[np.float64]:
+    """Distance from points ``q`` to the contours of ``sl`` (within ``spacing / 4``), inf
+    from ``bound`` on (a shorter search); ``tree``: :func:`_contour_tree` of ``sl`` at
+    ``spacing``, if already built."""
+    tree = _contour_tree(sl, spacing) if tree is None else tree
+    d, _ = tree.query(q, k=1, distance_upper_bound=bound)
     return d
 
 
@@ -298,7 +303,7 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
         return cc
     rad = np.linalg.norm(cc - donor.xy[tri[:, 0]], axis=1)
     clear = VOID_CLEARANCE * np.where(rad < VOID_CLEARANCE * spacing, rad, spacing)
-    cc = cc[_contour_distance(target, cc, spacing, tree) >= clear]
+    cc = cc[_contour_distance(target, cc, spacing, tree, clear.max()) >= clear]
     return _thinned(cc, spacing)
 
 
@@ -336,8 +341,8 @@ def _medial_points(donor_slice: Slice, target: Slice, spacing: float, k: int = 0
     cc = cc[(fd == fill) & (ft > fill)]
     if len(cc) == 0:
         return cc
-    cc = _thinned(cc[_contour_distance(target, cc, spacing, tree) >= VOID_CLEARANCE * spacing],
-                  spacing)
+    clear = VOID_CLEARANCE * spacing
+    cc = _thinned(cc[_contour_distance(target, cc, spacing, tree, clear) >= clear], spacing)
     # Medial axes of symmetric gaps are exact lines of symmetry: jitter like the grid so
     # that the points stay in general position with the contour points of both slices.
     rng = np.random.default_rng([JITTER_SEED, k, 1])
