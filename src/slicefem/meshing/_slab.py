@@ -55,7 +55,8 @@ def triangulate(points: NDArray[np.float64]):  # noqa: ANN201
     from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
 
     dt = Delaunay_triangulation_3()
-    dt.insert([Point_3(x, y, z) for x, y, z in np.asarray(points, dtype=np.float64).tolist()])
+    # map over the coordinate columns: half the cost of unpacking a tuple per point
+    dt.insert(list(map(Point_3, *np.asarray(points, dtype=np.float64).T.tolist())))
     return dt
 
 
@@ -77,8 +78,8 @@ def finite_cells(dt, pts: NDArray[np.float64]) -> NDArray[np.int64]:  # noqa: AN
     order = np.fromstring(b" ".join(lines[2:n + 2]), dtype=np.float64, sep=" ").reshape(-1, 3)
     m = int(lines[n + 2])
     rest = lines[n + 3]
-    # cells: m lines of 4 vertex indices (0 = infinite vertex), then neighbours
-    cells = np.fromstring(rest, dtype=np.int64, sep=" ")[: 4 * m].reshape(m, 4)
+    # cells: m lines of 4 vertex indices (0 = infinite vertex), then neighbours (unread)
+    cells = np.fromstring(rest, dtype=np.int64, count=4 * m, sep=" ").reshape(m, 4)
     del raw, lines, rest
     finite = (cells > 0).all(axis=1)
     cells = cells[finite] - 1
