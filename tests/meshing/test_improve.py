@@ -249,6 +249,35 @@ def test_smoothing_moves_only_free_points_and_keeps_volumes_positive(target):
         assert (np.maximum(target - q1, 0) ** 2).sum() < (np.maximum(target - q0, 0) ** 2).sum()
 
 
+def test_optimise_worst_places_free_vertices_and_raises_the_worst_angle():
+    mesh, stack = extruded()
+    out, _ = improve(mesh, stack, max_steps=0)
+    fixed, planar = imp._movable(mesh, out, stack.z)
+    # Spoil the mesh: move each free interior vertex a little towards a neighbour.
+    free = np.flatnonzero(~fixed & ~planar)
+    assert len(free) > 0
+    bad = out.points.copy()
+    for v in free:
+        t = out.tets[np.flatnonzero((out.tets == v).any(axis=1))[0]]
+        w = t[t != v][0]
+        for f in (0.5, 0.25, 0.1, 0.0):
+            trial = bad.copy()
+            trial[v] += f * (bad[w] - bad[v])
+            if (TetMesh(trial, out.tets).volumes > 0).all():
+                bad = trial
+                break
+    spoilt = TetMesh(bad, out.tets, out.region, out.region_names)
+    q0 = tet_quality(spoilt)["min_dihedral"]
+    opt = imp.optimise_worst(spoilt, fixed, planar=planar, rounds=3)
+    np.testing.assert_array_equal(opt.points[fixed], spoilt.points[fixed])
+    np.testing.assert_array_equal(opt.points[planar, 2], spoilt.points[planar, 2])
+    assert (opt.volumes > 0).all()
+    assert opt.volumes.sum() == pytest.approx(spoilt.volumes.sum(), rel=1e-12)
+    q1 = tet_quality(opt)["min_dihedral"]
+    assert q1.min() > q0.min() + 1.0
+    assert kept_geometry(mesh, opt, stack.z)["kept"] and verify(opt, stack).passed
+
+
 @pytest.mark.slow
 def test_size_field_refines_where_asked():
     mesh, stack = extruded()

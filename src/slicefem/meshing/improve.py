@@ -22,7 +22,9 @@ is given; run on the best candidates in turn, not on every one) is kept:
    ``-pYq`` with the facets kept as they are (the report lists these fallbacks). Void
    cells have no tets and are not meshed.
 3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
-   is kept only where the worst dihedral angle of the vertex star gets better.
+   is kept only where the worst dihedral angle of the vertex star gets better; then the
+   movable vertices of the poor tets are each placed where their star's worst angle is
+   largest (:func:`optimise_worst`, a direct search).
 
 The boundary's own triangles limit what any tet touching them can reach: a needle
 boundary triangle (contours sampled much finer than the slice spacing) forces a poor tet.
@@ -58,6 +60,7 @@ __all__ = [
     "geometric_bound",
     "improve",
     "kept_geometry",
+    "optimise_worst",
     "slice_planes",
 ]
 
@@ -850,6 +853,13 @@ def _serve(r: int, w: int) -> None:
     """The child side of :class:`_GmshWorker`."""
     from multiprocessing.connection import Connection
 
+    try:  # Linux: die with the parent (a Gmsh call can outlive it otherwise)
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+    except (OSError, AttributeError):
+        pass
+
     req, out = Connection(r, writable=False), Connection(w, readable=False)
     while True:
         try:
@@ -1082,6 +1092,74 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
     return TetMesh(pts, tets, mesh.region, mesh.region_names, mesh.point_data, mesh.cell_data)
 
 
+def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[np.bool_] | None = None,
+                   rounds: int = 4, below: float = 15.0, n_dirs: int = 48, seed: int = 0) -> TetMesh:
+    """Place the movable vertices of the poor tets where their star's worst dihedral angle
+    is largest (a direct search: ``n_dirs`` directions at shrinking steps).
+
+    Each round takes the movable vertices of the tets below ``below`` degrees, worst star
+    first, as a set of vertices no two of which share a tet, and moves each to the best
+    position found; a move is kept only where the star's worst angle rises and every tet
+    of the star stays positive. The vertices on kept facets stay (``fixed``) or slide in
+    their plane (``planar``), as in :func:`smooth_interior`.
+
+    Returns
+    -------
+    TetMesh
+        Same connectivity; only points with ``fixed == False`` moved.
+    """
+    pts = mesh.points.copy()
+    tets = mesh.tets
+    n = mesh.n_points
+    free = ~fixed
+    planar = np.zeros(n, bool) if planar is None else planar
+    vv = tets.ravel()
+    order = np.argsort(vv, kind="stable")
+    vv_s, vt_s = vv[order], np.repeat(np.arange(len(tets)), 4)[order]
+    starts = np.searchsorted(vv_s, np.arange(n + 1))
+    rng = np.random.default_rng(seed)
+    dirs = rng.normal(size=(n_dirs, 3))
+    dirs = np.r_[dirs / np.linalg.norm(dirs, axis=1)[:, None], np.eye(3), -np.eye(3)]
+    for _ in range(rounds):
+        d = min_dihedral_arrays(pts, tets)[0]
+        cand = np.unique(tets[d < below].ravel())
+        cand = cand[free[cand]]
+        if len(cand) == 0:
+            break
+        worst_v = np.full(n, np.inf)
+        np.minimum.at(worst_v, vv, np.repeat(d, 4))
+        taken = np.zeros(len(tets), bool)
+        chosen = []
+        for v in cand[np.argsort(worst_v[cand], kind="stable")]:
+            ts = vt_s[starts[v]:starts[v + 1]]
+            if not taken[ts].any():
+                taken[ts] = True
+                chosen.append(v)
+        vs = np.array(chosen, np.int64)
+        inc = np.concatenate([np.arange(starts[v], starts[v + 1]) for v in vs])
+        tv, tt = vv_s[inc], vt_s[inc]
+        T = tets[tt]
+        el = np.linalg.norm(pts[T[:, 0]] - pts[T[:, 1]], axis=1)
+        hsum = np.zeros(n)
+        np.add.at(hsum, tv, el)
+        hv = hsum[vs] / np.bincount(tv, minlength=n)[vs]
+        best, best_q = pts[vs].copy(), worst_v[vs].copy()
+        for step in (0.3, 0.15, 0.07, 0.03, 0.01):
+            base = best.copy()
+            for dv in dirs:
+                trial = pts.copy()
+                mv = base + step * hv[:, None] * dv
+                mv[:, 2] = np.where(planar[vs], pts[vs, 2], mv[:, 2])
+                trial[vs] = mv
+                dn, vn = min_dihedral_arrays(trial, T)
+                w = np.full(n, np.inf)
+                np.minimum.at(w, tv, np.where(vn > 0, dn, -1.0))
+                better = w[vs] > best_q + 1e-9
+                best[better], best_q[better] = mv[better], w[vs][better]
+        pts[vs] = best
+    return TetMesh(pts, tets, mesh.region, mesh.region_names, mesh.point_data, mesh.cell_data)
+
+
 def _movable(old: TetMesh, new: TetMesh, planes: NDArray[np.float64]
              ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Which points of ``new`` may move: ``fixed`` (points on non-plane facets, on the
@@ -1281,6 +1359,12 @@ def improve(
                     m, fixed, sweeps=max_steps, planar=planar, target=target))
                 if sm is not None:
                     candidates.append((sm, steps[-1]))
+            # Then the poor tets' vertices, each placed where its star is best.
+            if sm is not None:
+                so = attempt(name + "+smooth30+place", lambda sm=sm: optimise_worst(
+                    sm, fixed, planar=planar, rounds=max_steps))
+                if so is not None:
+                    candidates.append((so, steps[-1]))
 
     if P is not None:
         maxvol = None
