@@ -233,11 +233,10 @@ def void_points(phantom, void_id, stack, n=20000, seed=0, margin=0.01):
     z = heights[k]
     below = zs[np.clip(np.searchsorted(zs, z, side="right") - 1, 0, len(zs) - 1)]
     above = zs[np.clip(np.searchsorted(zs, z, side="left"), 0, len(zs) - 1)]
-    ok = np.ones(m, bool)
+    ok = np.arange(m)
     for off in np.r_[np.zeros((1, 2)), ring]:
-        x, y = xy[:, 0] + off[0], xy[:, 1] + off[1]
-        for h in (z, below, above):
-            ok &= phantom.region_at(x, y, h) == void_id
+        for h in (z, below, above):  # the candidates left only: the first test drops most
+            ok = ok[phantom.region_at(xy[ok, 0] + off[0], xy[ok, 1] + off[1], h[ok]) == void_id]
     return np.c_[xy[ok], z[ok]][:n]
 
 
