@@ -546,3 +546,35 @@ def test_annulus_case_reaches_min_dihedral_and_radius_ratio_with_geometry_kept()
     assert set(vo) == set(vn)
     for k in vo:
         assert vn[k] == pytest.approx(vo[k], rel=1e-12)
+
+
+def test_benchmark_void_check_samples_well_inside_the_pulp():
+    """bench_fe_ready's void check: its points lie in the pulp with a margin, at the slice
+    planes and between them; a reconstruction with the pulp as a void has none of those at
+    the slice planes inside it (the sections there are exact), one with the pulp filled
+    has all of them."""
+    pytest.importorskip("CGAL")
+    pytest.importorskip("igl")
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    bench = importlib.import_module("bench_fe_ready")
+    from slicefem import phantoms
+    from slicefem.meshing.reconstruct import reconstruct
+    from slicefem.meshing.select import select
+
+    tooth = phantoms.get("tooth")
+    full = tooth.stack(slice_spacing=1.0, points_per_contour=48)
+    hollow = select(full, voids=["pulp"])
+    pulp = tooth.labels.index("pulp") + 1
+    q = bench.void_points(tooth, pulp, hollow, n=3000)
+    assert len(q) > 500
+    assert (tooth.region_at(q[:, 0], q[:, 1], q[:, 2]) == pulp).all()
+    at = np.isin(q[:, 2], hollow.z)
+    assert at.any() and (~at).any()
+    m_hollow = reconstruct(hollow).mesh
+    m_full = reconstruct(full).mesh
+    planes, between = bench.void_fraction(m_hollow.surface(), tooth, pulp, hollow, n=3000)
+    assert planes == 0.0 and between < 0.1
+    assert bench.void_fraction(m_full.surface(), tooth, pulp, hollow, n=3000) == (1.0, 1.0)
