@@ -321,7 +321,7 @@ def douglas_peucker(stack, tol, min_points=8):
     return stack, 0.0
 
 
-def tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances):
+def tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances, hows=("DP", "resampled")):
     """What a tolerance buys: for each fraction f of the median slice spacing h, the
     contours may move by f·h, by Douglas–Peucker (old) and by resampling towards the
     slice spacing (new, what ``improve(..., tolerance=f·h)`` does): the raw reconstruction
@@ -335,7 +335,7 @@ def tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances):
     rows = []
     h = float(np.median(np.diff(stack.z)))
     for frac in tolerances:
-        for how in ("DP", "resampled"):
+        for how in hows:
             t0 = time.perf_counter()
             try:
                 if how == "DP":
@@ -396,7 +396,10 @@ def run_stack(title, stack, phantom, void_id, pixel, quick, tolerances=(), toler
     row["tolerance"], row["deviation"], row["stage"] = 0.0, 0.0, "improved"
     row["geometry_kept"] = bool(rep.geometry.get("kept"))
     rows.append(row)
-    rows += tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances)
+    # --quick: only what improve(..., tolerance=) does; the DP comparison with --tolerance-only
+    # or in the full run (a few minutes more on the tooth).
+    rows += tolerance_rows(raw, t_raw, stack, phantom, void_id, labels, tolerances,
+                           ("resampled",) if quick else ("DP", "resampled"))
     t = time.perf_counter()
     try:
         mc_tg, _ = rasterised_pipeline(stack, pixel)
