@@ -134,7 +134,7 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
         iy, ix = np.mgrid[0:ny, 0:nx]
         x = a[0] + (ix + 0.5 * (iy % 2) + off[0]) * step
         y = a[1] + (iy + off[1]) * dy
-        g = np.c_[x.ravel(), y.ravel()]
+        g = np.column_stack((x.ravel(), y.ravel()))
         g += rng.uniform(-JITTER, JITTER, g.shape) * step
         g = g[shapely.contains_xy(frame_poly, g[:, 0], g[:, 1])]
         # the search stops at d_max (inf beyond: dropped either way)
@@ -166,11 +166,11 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
     marker = []
     for c, (s0, n) in enumerate(zip(start, n_c)):
         i = np.arange(n)
-        seg.append(np.c_[s0 + i, s0 + (i + 1) % n])
+        seg.append(np.column_stack((s0 + i, s0 + (i + 1) % n)))
         marker.append(np.full(n, c + 2))
     f0 = int(n_c.sum())
     i = np.arange(len(frame))
-    seg.append(np.c_[f0 + i, f0 + (i + 1) % len(frame)])
+    seg.append(np.column_stack((f0 + i, f0 + (i + 1) % len(frame))))
     marker.append(np.ones(len(frame), dtype=np.int64))
     # One seed per face (inside contour c, outside its children) with its fill (and an
     # area bound in quality mode); the exterior has fill 0.

@@ -98,7 +98,8 @@ class Reconstruction:
 # ---------------------------------------------------------------------------- helpers
 def _slab_points(S: list[SlicePoints], z: NDArray[np.float64], k: int) -> NDArray[np.float64]:
     a, b = S[k].xy, S[k + 1].xy
-    return np.r_[np.c_[a, np.full(len(a), z[k])], np.c_[b, np.full(len(b), z[k + 1])]]
+    return np.concatenate([np.column_stack((a, np.full(len(a), z[k]))),
+                           np.column_stack((b, np.full(len(b), z[k + 1])))])
 
 
 def _split_tets(tets: NDArray[np.int64], nA: int):  # noqa: ANN202
