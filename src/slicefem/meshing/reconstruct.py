@@ -369,11 +369,12 @@ def reconstruct(
     # --- global vertex ids: slice points first
     offsets = np.r_[0, np.cumsum([len(s.xy) for s in S])]
     pts = [np.c_[s.xy, np.full(len(s.xy), z[k])] for k, s in enumerate(S)]
-    point_slice = [np.full(len(s.xy), k, np.int64) for k, s in enumerate(S)]
     n_points = int(offsets[-1])
 
     # --- per slab: classification of tets, components, pieces
-    tets_out, region_out, slab_out, layer_out = [], [], [], []
+    # (sub-tets as int32 while they wait for the others, region and layer as small ints)
+    tets_out, region_out, layer_out = [], [], []
+    region_dtype = np.min_scalar_type(max(R, 1))
     per_slab = []
     t_sub = 0.0
     t_repair = 0.0
@@ -465,12 +466,9 @@ def reconstruct(
                 level_lower=level_lower, level_upper=level_upper, level_mid=level_mid,
                 flat=flat, sub=sub, parent=parent, layer=layer, first_point=n_points))
         pts.append(mid)
-        point_slice.append(np.full(len(mid), -1, np.int64))
         n_points += len(mid)
-        # int32 while they wait for the others (the output is int64)
         tets_out.append(sub.astype(np.int32) if n_points < 2**31 else sub)
-        region_out.append(reg.astype(np.int32))
-        slab_out.append(np.full(len(sub), k, np.int32))
+        region_out.append(reg.astype(region_dtype))
         layer_out.append(layer)
         per_slab.append({"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
                          "kept_whole": int((lower & upper).sum()),
@@ -482,25 +480,39 @@ def reconstruct(
     times["classify"] = t_classify - t_repair
     times["repair"] = t_repair
     ts = time.perf_counter()
-    points = np.concatenate(pts)
-    tets = np.concatenate(tets_out) if tets_out else np.empty((0, 4), np.int64)
-    region = np.concatenate(region_out).astype(np.int32)
-    slab = np.concatenate(slab_out)
-    layer = np.concatenate(layer_out).astype(np.int32)
-    del tets_out, region_out, slab_out, layer_out
-    if len(tets) == 0:
+    n_sub = np.array([len(t) for t in tets_out], np.int64)
+    if n_sub.sum() == 0:
         raise MeshingError("the reconstruction is empty: no slab joins two slices")
+    points = np.concatenate(pts)
+    del pts
+    n_slice_points = int(offsets[-1])
+    point_slice = np.r_[np.repeat(np.arange(len(S), dtype=np.int64), np.diff(offsets)),
+                        np.full(len(points) - n_slice_points, -1, np.int64)]
     # drop unused points (frame, exterior Steiner points)
     used_p = np.zeros(len(points), bool)
-    used_p[tets.ravel()] = True
+    for t in tets_out:
+        used_p[t.ravel()] = True
     remap = np.full(len(points), -1, np.int64)
     remap[used_p] = np.arange(int(used_p.sum()))
     if _debug is not None:
         _debug.update(points=points, remap=remap, S=S, classes=classes)
-    tets = remap[tets]
+    # the output arrays filled slab by slab, each slab's pieces freed once copied (no
+    # concatenated copies next to the lists)
+    ends = np.cumsum(n_sub)
+    tets = np.empty((int(ends[-1]), 4), np.int64)
+    region = np.empty(len(tets), np.int32)
+    layer = np.empty(len(tets), np.int8)
+    for k, (a, b) in enumerate(zip(ends - n_sub, ends)):
+        np.take(remap, tets_out[k], out=tets[a:b], mode="clip")  # unbuffered
+        region[a:b] = region_out[k]
+        layer[a:b] = layer_out[k]
+        tets_out[k] = region_out[k] = layer_out[k] = None
+    del tets_out, region_out, layer_out, remap
+    slab = np.repeat(np.arange(n_slabs, dtype=np.int16 if n_slabs < 2**15 else np.int32), n_sub)
     mesh = TetMesh(points[used_p], tets, region, stack.region_names,
-                   point_data={"slice": np.concatenate(point_slice)[used_p]},
+                   point_data={"slice": point_slice[used_p]},
                    cell_data={"slab": slab, "layer": layer})
+    del points, point_slice
     times["subdivide"] = t_sub + time.perf_counter() - ts
     # per-label volumes in blocks (no array of all tet volumes)
     vols = np.zeros(R + 1)
