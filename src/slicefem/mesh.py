@@ -45,6 +45,12 @@ def _frozen_dict(d: Mapping[str, ArrayLike] | None, n: int, what: str) -> dict[s
     return out
 
 
+def _unique_ids(a: NDArray[np.int32], block: int = 1 << 20) -> NDArray[np.int32]:
+    """``np.unique`` of a long id array, block by block (no sorted copy of all of it)."""
+    return np.unique(np.concatenate([a[:0]] + [np.unique(a[i:i + block])
+                                               for i in range(0, len(a), block)]))
+
+
 def tet_volumes(points: NDArray[np.float64], tets: NDArray[np.int64]) -> NDArray[np.float64]:
     """Signed volumes of tetrahedra.
 
@@ -180,7 +186,7 @@ class TetMesh:
         region = _frozen(region, np.int32)
         check_shape(region, (len(tets),), name="region")
         names = {int(k): str(v) for k, v in self.region_names.items()}
-        for r in np.unique(region):
+        for r in _unique_ids(region):
             names.setdefault(int(r), f"region{int(r)}")
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "tets", tets)

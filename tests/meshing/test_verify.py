@@ -470,8 +470,8 @@ def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
     region = np.where(np.arange(len(tets)) % 3 == 0, 2, 1)    # two regions, interleaved
     sign, vol, dih, solid = _tet_geometry_arrays(mesh.points, tets)
     got = _tet_geometry(mesh.points, tets, region)
-    np.testing.assert_array_equal(got[0], sign)
-    assert got[0][3] == -1 and (np.delete(got[0], 3) == 1).all()
+    np.testing.assert_array_equal(got[0], np.flatnonzero(sign <= 0))
+    assert list(got[0]) == [3]
     np.testing.assert_allclose(got[1], vol, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(got[2], dih, rtol=1e-12, atol=1e-12)
     # solid angles summed per vertex, and per vertex and region (key vertex * 3 + region)
@@ -515,6 +515,11 @@ def test_row_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypat
     ref["counts"].pop("times"), got["counts"].pop("times")
     assert got == ref
     assert {"P1", "P2"} <= set(got["failed"])
+    # int64 face slots (meshes with 4 n_tets >= 2**31) give the same report as int32 ones
+    monkeypatch.setattr(vmod, "_slot_dtype", lambda n: np.int64)
+    got = verify(bad, stack).to_dict()
+    got.pop("time_s"), got["counts"].pop("times")
+    assert got == ref
 
 
 def test_face_keys_need_no_cube_of_the_point_count():
@@ -523,7 +528,7 @@ def test_face_keys_need_no_cube_of_the_point_count():
     # two tets sharing a face, with vertex ids near 2**31: n**3 overflows int64, n**2 not
     big = 2**31 - 10
     tets = np.array([[big, big + 1, big + 2, big + 3], [big + 1, big, big + 2, big + 4]])
-    order, start, srest, par = _sorted_faces_nb(tets, TET_FACES, big + 5)
+    order, start, srest, par = _sorted_faces_nb(tets, TET_FACES, big + 5, np.empty(0, np.int32))
     assert len(start) == 6                      # counting buckets from the smallest id only
     sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(order, start, srest, par)
     assert nf == 7 and len(one) == 6 and len(ostart) == 0

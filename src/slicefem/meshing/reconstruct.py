@@ -372,9 +372,11 @@ def reconstruct(
     n_points = int(offsets[-1])
 
     # --- per slab: classification of tets, components, pieces
-    # (sub-tets as int32 while they wait for the others, region and layer as small ints)
-    tets_out, region_out, layer_out = [], [], []
-    region_dtype = np.min_scalar_type(max(R, 1))
+    # (the output arrays grow in place slab by slab: see :func:`_append`)
+    out_tets = np.empty((0, 4), np.int64)
+    out_region = np.empty(0, np.int32)
+    out_layer = np.empty(0, np.int8)
+    n_sub = []
     per_slab = []
     t_sub = 0.0
     t_repair = 0.0
@@ -467,58 +469,54 @@ def reconstruct(
                 flat=flat, sub=sub, parent=parent, layer=layer, first_point=n_points))
         pts.append(mid)
         n_points += len(mid)
-        tets_out.append(sub.astype(np.int32) if n_points < 2**31 else sub)
-        region_out.append(reg.astype(region_dtype))
-        layer_out.append(layer)
+        _append(out_tets, sub)
+        _append(out_region, reg)
+        _append(out_layer, layer)
+        n_sub.append(len(sub))
+        del sub, reg, layer, parent
         per_slab.append({"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
                          "kept_whole": int((lower & upper).sum()),
                          "cut": int((lower ^ upper).sum()), "inter_component": n_inter,
-                         "tets": int(len(sub)), "slivers_dropped": n_peel,
+                         "tets": n_sub[-1], "slivers_dropped": n_peel,
                          "slivers_kept": n_flat_kept,
                          **rep})
         t_sub += time.perf_counter() - ts
     times["classify"] = t_classify - t_repair
     times["repair"] = t_repair
     ts = time.perf_counter()
-    n_sub = np.array([len(t) for t in tets_out], np.int64)
-    if n_sub.sum() == 0:
+    if len(out_tets) == 0:
         raise MeshingError("the reconstruction is empty: no slab joins two slices")
-    points = np.concatenate(pts)
-    del pts
-    n_slice_points = int(offsets[-1])
-    point_slice = np.r_[np.repeat(np.arange(len(S), dtype=np.int64), np.diff(offsets)),
-                        np.full(len(points) - n_slice_points, -1, np.int64)]
-    # drop unused points (frame, exterior Steiner points)
-    used_p = np.zeros(len(points), bool)
-    for t in tets_out:
-        used_p[t.ravel()] = True
-    remap = np.full(len(points), -1, np.int64)
+    # drop unused points (frame, exterior Steiner points); renumber in place, in blocks
+    used_p = np.zeros(n_points, bool)
+    for a in range(0, len(out_tets), BLOCK):
+        used_p[out_tets[a:a + BLOCK].ravel()] = True
+    remap = np.full(n_points, -1, np.int64)
     remap[used_p] = np.arange(int(used_p.sum()))
     if _debug is not None:
-        _debug.update(points=points, remap=remap, S=S, classes=classes)
-    # the output arrays filled slab by slab, each slab's pieces freed once copied (no
-    # concatenated copies next to the lists)
-    ends = np.cumsum(n_sub)
-    tets = np.empty((int(ends[-1]), 4), np.int64)
-    region = np.empty(len(tets), np.int32)
-    layer = np.empty(len(tets), np.int8)
-    for k, (a, b) in enumerate(zip(ends - n_sub, ends)):
-        np.take(remap, tets_out[k], out=tets[a:b], mode="clip")  # unbuffered
-        region[a:b] = region_out[k]
-        layer[a:b] = layer_out[k]
-        tets_out[k] = region_out[k] = layer_out[k] = None
-    del tets_out, region_out, layer_out, remap
+        _debug.update(points=np.concatenate(pts), remap=remap, S=S, classes=classes)
+    for a in range(0, len(out_tets), BLOCK):
+        out_tets[a:a + BLOCK] = remap[out_tets[a:a + BLOCK]]
+    del remap
+    starts = np.cumsum([0] + [len(p) for p in pts])
+    kept = [used_p[a:b] for a, b in zip(starts[:-1], starts[1:])]
+    n_kept = np.array([int(u.sum()) for u in kept])
+    points = np.empty((int(n_kept.sum()), 3))
+    for i, (a, b) in enumerate(zip(np.cumsum(n_kept) - n_kept, np.cumsum(n_kept))):
+        np.compress(kept[i], pts[i], axis=0, out=points[a:b])
+        pts[i] = None
+    del pts, kept
+    point_slice = np.repeat(np.r_[np.arange(len(S)), np.full(len(n_kept) - len(S), -1)], n_kept)
     slab = np.repeat(np.arange(n_slabs, dtype=np.int16 if n_slabs < 2**15 else np.int32), n_sub)
-    mesh = TetMesh(points[used_p], tets, region, stack.region_names,
-                   point_data={"slice": point_slice[used_p]},
-                   cell_data={"slab": slab, "layer": layer})
-    del points, point_slice
+    mesh = TetMesh(points, out_tets, out_region, stack.region_names,
+                   point_data={"slice": point_slice},
+                   cell_data={"slab": slab, "layer": out_layer})
+    del points, point_slice, out_tets, out_region, out_layer, slab
     times["subdivide"] = t_sub + time.perf_counter() - ts
     # per-label volumes in blocks (no array of all tet volumes)
     vols = np.zeros(R + 1)
-    for i in range(0, mesh.n_tets, 1 << 20):
-        vols += np.bincount(region[i:i + (1 << 20)], minlength=R + 1,
-                            weights=_volumes(mesh.points, mesh.tets[i:i + (1 << 20)]))
+    for a in range(0, mesh.n_tets, BLOCK):
+        vols += np.bincount(mesh.region[a:a + BLOCK], minlength=R + 1,
+                            weights=_volumes(mesh.points, mesh.tets[a:a + BLOCK]))
     report.update({
         "points": mesh.n_points,
         "tets": mesh.n_tets,
@@ -719,6 +717,20 @@ def _flat_nb(p, v, flat):  # noqa: ANN001, ANN202
             l2 = max(l2, e[r, 0] ** 2 + e[r, 1] ** 2 + e[r, 2] ** 2)
         out[i] = vol6 < flat * l2 ** 1.5
     return out
+
+
+#: Rows per block of the whole-mesh passes (renumbering, volumes).
+BLOCK = 1 << 20
+
+
+def _append(out: NDArray, rows: NDArray) -> None:
+    """Append ``rows`` to ``out`` in place (``ndarray.resize``: ``realloc`` moves the pages
+    of a large block instead of copying them, so the output never exists twice, and no
+    per-slab pieces wait next to a concatenated copy). ``out`` must own its data and have
+    no views."""
+    n = len(out)
+    out.resize((n + len(rows),) + out.shape[1:], refcheck=False)
+    out[n:] = rows
 
 
 #: Below this many slab points in total, the slab triangulations run in-process.

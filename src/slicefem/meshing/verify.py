@@ -239,12 +239,13 @@ def _face_key_nb(tets, faces, t, f, n):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _sorted_faces_nb(tets, faces, n):  # noqa: ANN001, ANN202
+def _sorted_faces_nb(tets, faces, n, like):  # noqa: ANN001, ANN202
     """The face slots ``4 t + f`` stably sorted by (smallest vertex, code of the other two):
     a counting sort on the smallest vertex (mesh order keeps it local), then each run
     sorted by the code; the keys are computed in each pass, never stored unsorted.
-    Returns the order, where each smallest-vertex value (from the smallest in ``tets``)
-    starts in it, the codes in that order, and each slot's permutation parity."""
+    Returns the order (slots of ``like``'s dtype), where each smallest-vertex value (from
+    the smallest in ``tets``) starts in it, the codes in that order, and each slot's
+    permutation parity."""
     m = tets.shape[0]
     k = 4 * m
     v0 = tets.min() if m else 0
@@ -259,7 +260,7 @@ def _sorted_faces_nb(tets, faces, n):  # noqa: ANN001, ANN202
     for b in range(n_lead):
         start[b + 1] += start[b]
     pos = start[:-1].copy()
-    order = np.empty(k, np.int64)
+    order = np.empty(k, like.dtype)
     sc = np.empty(k, np.int64)
     for t in range(m):
         for f in range(4):
@@ -384,8 +385,12 @@ def _edge_slots_nb(tets, edges, cand, n):  # noqa: ANN001, ANN202
     """Tet-edge slots ``6 t + e`` with both ends in ``cand``, and their codes
     ``min * n + max``."""
     m = tets.shape[0]
-    slots = np.empty(6 * m, np.int64)
-    code = np.empty(6 * m, np.int64)
+    k = 0
+    for t in range(m):   # count first: no (6 m) temporaries
+        for e in range(6):
+            k += cand[tets[t, edges[e, 0]]] and cand[tets[t, edges[e, 1]]]
+    slots = np.empty(k, np.int64)
+    code = np.empty(k, np.int64)
     k = 0
     for t in range(m):
         for e in range(6):
@@ -394,7 +399,7 @@ def _edge_slots_nb(tets, edges, cand, n):  # noqa: ANN001, ANN202
                 slots[k] = 6 * t + e
                 code[k] = min(a, b) * n + max(a, b)
                 k += 1
-    return slots[:k].copy(), code[:k].copy()
+    return slots, code
 
 
 @numba.njit(cache=True, nogil=True)
@@ -476,10 +481,10 @@ def _face_runs_nb(order, start, srest, par):  # noqa: ANN001, ANN202
     counts = np.zeros(4, np.int64)
     for p in range(2):
         if p == 1:
-            sa = np.empty(counts[2], np.int64)
-            sb = np.empty(counts[2], np.int64)
+            sa = np.empty(counts[2], order.dtype)
+            sb = np.empty(counts[2], order.dtype)
             same = np.empty(counts[2], np.bool_)
-            one = np.empty(counts[1], np.int64)
+            one = np.empty(counts[1], order.dtype)
             ostart = np.empty(counts[3], np.int64)
             ocount = np.empty(counts[3], np.int64)
             nf = counts[1] + counts[2] + counts[3]
@@ -635,6 +640,12 @@ def _edge_sums_nb(key, mul, slots, label, w, nk):  # noqa: ANN001, ANN202
     return tot, cnt
 
 
+def _slot_dtype(n_slots: int) -> type:
+    """int32 for slot ids (``4 t + f``) while they fit: half the memory of the face arrays
+    of a large mesh."""
+    return np.int32 if n_slots < 2**31 else np.int64
+
+
 def _face_rows(tets: NDArray[np.int64], slots: NDArray[np.int64]) -> NDArray[np.int64]:
     """Vertex rows ``(k, 3)`` of face slots ``4 t + f`` (``TET_FACES`` orientation)."""
     slots = np.asarray(slots, np.int64)
@@ -676,8 +687,8 @@ def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64], shif
                   ) -> NDArray[np.int64]:
     """Connected-component label of each node of the graph with links ``a[i]–b[i]`` (node
     ids ``a >> shift``: ``shift=2`` links the tets of face slots ``4 t + f``)."""
-    return _components_nb(int(n_nodes), np.ascontiguousarray(a, np.int64),
-                          np.ascontiguousarray(b, np.int64), int(shift))
+    return _components_nb(int(n_nodes), np.ascontiguousarray(a), np.ascontiguousarray(b),
+                          int(shift))
 
 
 def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
@@ -719,13 +730,15 @@ _VERTEX_EDGES = np.array([[0, 1, 2], [0, 3, 4], [1, 3, 5], [2, 4, 5]], dtype=np.
 
 
 @numba.njit(cache=True, nogil=True)
-def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul):  # noqa: ANN001, ANN202
-    """Per tet: float orientation det, Shewchuk's permanent, 6 dihedral angles; the sums
-    and counts of the 4 solid angles per vertex and, when ``rmul > 1``, per key
-    ``vertex * rmul + region``. One fused loop."""
+def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound):  # noqa: ANN001, ANN202
+    """Per tet: float orientation det, 6 dihedral angles; the tets whose det is within
+    ``cbound`` times Shewchuk's permanent of 0 (sign uncertain); the sums and counts of the
+    4 solid angles per vertex and, when ``rmul > 1``, per key ``vertex * rmul + region``.
+    One fused loop."""
     m = tets.shape[0]
     det = np.empty(m)
-    perm = np.empty(m)
+    unsure = np.empty(16, np.int64)
+    n_unsure = 0
     dih = np.empty((m, 6))
     nv = len(pts)
     tot = np.zeros(nv)
@@ -751,9 +764,14 @@ def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul):  # noqa: ANN001, ANN20
         for j in range(3):
             n[0, j] = -(n[1, j] + n[2, j] + n[3, j])
         det[t] = -(e1x * n[1, 0] + e1y * n[1, 1] + e1z * n[1, 2])
-        perm[t] = (abs(e1x) * (abs(e2y) * abs(e3z) + abs(e2z) * abs(e3y))
-                   + abs(e1y) * (abs(e2z) * abs(e3x) + abs(e2x) * abs(e3z))
-                   + abs(e1z) * (abs(e2x) * abs(e3y) + abs(e2y) * abs(e3x)))
+        perm = (abs(e1x) * (abs(e2y) * abs(e3z) + abs(e2z) * abs(e3y))
+                + abs(e1y) * (abs(e2z) * abs(e3x) + abs(e2x) * abs(e3z))
+                + abs(e1z) * (abs(e2x) * abs(e3y) + abs(e2y) * abs(e3x)))
+        if abs(det[t]) <= cbound * perm:
+            if n_unsure == len(unsure):
+                unsure = np.concatenate((unsure, np.empty(len(unsure), np.int64)))
+            unsure[n_unsure] = t
+            n_unsure += 1
         for f in range(4):
             ln = np.sqrt(n[f, 0] ** 2 + n[f, 1] ** 2 + n[f, 2] ** 2)
             if ln > 0:
@@ -774,18 +792,20 @@ def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul):  # noqa: ANN001, ANN20
                 key = key * rmul + region[t]
                 rtot[key] += sv
                 rcnt[key] += 1
-    return det, perm, dih, tot, cnt, rtot, rcnt
+    return det, unsure[:n_unsure].copy(), dih, tot, cnt, rtot, rcnt
 
 
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: ANN201
                   region: NDArray[np.int64] | None = None, max_exact: int = 20000):
-    """Orientation sign (exact where the float sign is uncertain), volume, dihedral angles
-    (radians, at the 6 local edges) and the solid angles (steradians) of the tets' corners
-    summed per vertex and, with ``region`` of several ids, per vertex and region.
+    """Tets of non-positive orientation (exact sign where the float sign is uncertain),
+    volume, dihedral angles (radians, at the 6 local edges) and the solid angles
+    (steradians) of the tets' corners summed per vertex and, with ``region`` of several ids,
+    per vertex and region.
 
     Returns
     -------
-    sign : (m,) int
+    bad : (k,) int
+        Indices of the tets whose orientation sign is not positive.
     volume : (m,) float
     dihedral : (m, 6) float
     vsums : list of (sum, count) pairs
@@ -794,19 +814,19 @@ def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: AN
     """
     multi = region is not None and len(region) and int((np.bincount(region) > 0).sum()) > 1
     rmul = int(region.max()) + 1 if multi else 1
-    det, perm, dih, tot, cnt, rtot, rcnt = _geometry_kernel_nb(
+    # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
+    eps = np.finfo(float).eps
+    det, unsure, dih, tot, cnt, rtot, rcnt = _geometry_kernel_nb(
         np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(tets, np.int64),
         _EDGE_FACES, _VERTEX_EDGES,
         np.ascontiguousarray(region if multi else np.zeros(len(tets), np.int64), np.int64),
-        rmul)
+        rmul, float(8.0 * (7.0 + 56.0 * eps) * eps))
     vsums = [(tot, cnt)] + ([(rtot, rcnt)] if multi else [])
-    # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
-    bound = 8.0 * (7.0 + 56.0 * np.finfo(float).eps) * np.finfo(float).eps * perm
-    sign = np.sign(det).astype(np.int64)
-    unsure = np.flatnonzero(np.abs(det) <= bound)
+    bad = ~(det > 0)       # a NaN det counts as non-positive
     for i in unsure[:max_exact]:
-        sign[i] = _exact_orient(pts[tets[i]])
-    return sign, det / 6.0, dih, vsums
+        bad[i] = _exact_orient(pts[tets[i]]) <= 0
+    det /= 6.0
+    return np.flatnonzero(bad), det, dih, vsums
 
 
 def _dihedral_stats(dih: NDArray[np.float64]) -> dict[str, float | None]:
@@ -1167,7 +1187,8 @@ def verify(
     # ---- faces first (their sort is the largest temporary; the per-tet angles come after)
     t1 = time.perf_counter()
     # faces: the slots sorted by (smallest vertex, other two); runs of equal keys
-    order, fstart, frest, fpar = _sorted_faces_nb(tets, TET_FACES, max(n, 1))
+    order, fstart, frest, fpar = _sorted_faces_nb(tets, TET_FACES, max(n, 1),
+                                                  np.empty(0, _slot_dtype(4 * m)))
     sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(order, fstart, frest, fpar)
     del frest, fstart
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
@@ -1214,12 +1235,10 @@ def verify(
     # solid angles summed per vertex (and per vertex and region): all P6 needs of them
     multi = int((np.bincount(region) > 0).sum()) > 1
     if m:
-        sign, vol, dih_rad, vsums = _tet_geometry(pts, tets, region)
+        bad, vol, dih_rad, vsums = _tet_geometry(pts, tets, region)
     else:
-        sign, vol, dih_rad = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6))
+        bad, vol, dih_rad = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6))
         vsums = [(np.zeros(n), np.zeros(n, np.int64))]
-    bad = np.flatnonzero(sign <= 0)
-    del sign
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
            "min_volume": float(vol.min()) if m else None,
            **_dihedral_stats(dih_rad)}
