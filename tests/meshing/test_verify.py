@@ -462,7 +462,12 @@ def _tet_geometry_arrays(pts, tets):
 
 
 def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
-    from slicefem.meshing.verify import _tet_geometry
+    from slicefem.meshing.verify import (
+        TET_EDGES,
+        _dihedral_stats,
+        _edge_slots_nb,
+        _tet_geometry,
+    )
 
     mesh, _ = cylinder
     tets = mesh.tets.copy()
@@ -473,14 +478,24 @@ def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
     np.testing.assert_array_equal(got[0], np.flatnonzero(sign <= 0))
     assert list(got[0]) == [3]
     np.testing.assert_allclose(got[1], vol, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(got[2], dih, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[3], dih.ravel(), rtol=1e-12, atol=1e-12)   # every edge
+    # the figures from the histogram and the recomputed median buckets are those of the
+    # array of all angles
+    assert got[2] == _dihedral_stats(got[3])
     # solid angles summed per vertex, and per vertex and region (key vertex * 3 + region)
     n = mesh.n_points
-    for (tot, cnt), key, nk in ((got[3][0], tets, n),
-                                (got[3][1], tets * 3 + region[:, None], 3 * n)):
+    for (tot, cnt), key, nk in ((got[4][0], tets, n),
+                                (got[4][1], tets * 3 + region[:, None], 3 * n)):
         np.testing.assert_allclose(tot, np.bincount(key.ravel(), solid.ravel(), nk), atol=1e-11)
         np.testing.assert_array_equal(cnt, np.bincount(key.ravel(), minlength=nk))
-    assert len(_tet_geometry(mesh.points, tets, np.ones(len(tets), np.int64))[3]) == 1
+    assert len(_tet_geometry(mesh.points, tets, np.ones(len(tets), np.int64))[4]) == 1
+    # with candidate vertices: the angles at the edges with both ends candidates, in the
+    # slot order of the edge candidates
+    cand = np.arange(n) % 3 != 0
+    slots, _ = _edge_slots_nb(tets, TET_EDGES, cand, n)
+    part = _tet_geometry(mesh.points, tets, region, cand, len(slots))
+    np.testing.assert_array_equal(part[3], got[3][slots])
+    assert part[2] == got[2] and 0 < len(slots) < 6 * len(tets)
 
 
 def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder):

@@ -438,22 +438,20 @@ def _tet_hashes_nb(rank, tets, region):  # noqa: ANN001, ANN202
     return out
 
 
+#: Histogram buckets of order statistics: the top ``63 - _HIST_SHIFT`` bits of the IEEE
+#: pattern of a non-negative float (ordered like the values).
+_HIST_SHIFT = 43
+
+
 @numba.njit(cache=True, nogil=True)
-def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
-    """The ``k0``-th and ``k1``-th smallest (0-based, ``k0 <= k1``) of non-negative finite
-    floats: a histogram of the top bits of their IEEE patterns (ordered like the values),
-    then a sort of the few values in the buckets between."""
-    bits = x.view(np.int64)
-    shift = 43
-    nb = (np.int64(1) << (63 - shift)) + 1
-    hist = np.zeros(nb, np.int64)
-    for v in bits:
-        hist[v >> shift] += 1
+def _hist_buckets_nb(hist, k0, k1):  # noqa: ANN001, ANN202
+    """The buckets ``b0 <= b1`` of ``hist`` holding the ``k0``-th and ``k1``-th smallest
+    values, the number of values below ``b0`` and the number in ``b0 ... b1``."""
     acc = 0
     base = 0
     b0 = -1
     b1 = -1
-    for b in range(nb):
+    for b in range(len(hist)):
         if b0 < 0 and acc + hist[b] > k0:
             b0 = b
             base = acc
@@ -461,10 +459,23 @@ def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
             b1 = b
             break
         acc += hist[b]
-    sel = np.empty(acc + hist[b1] - base, np.float64)
+    return b0, b1, base, acc + hist[b1] - base
+
+
+@numba.njit(cache=True, nogil=True)
+def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
+    """The ``k0``-th and ``k1``-th smallest (0-based, ``k0 <= k1``) of non-negative finite
+    floats: a histogram of the top bits of their IEEE patterns (ordered like the values),
+    then a sort of the few values in the buckets between."""
+    bits = x.view(np.int64)
+    hist = np.zeros((np.int64(1) << (63 - _HIST_SHIFT)) + 1, np.int64)
+    for v in bits:
+        hist[v >> _HIST_SHIFT] += 1
+    b0, b1, base, n_sel = _hist_buckets_nb(hist, k0, k1)
+    sel = np.empty(n_sel, np.float64)
     j = 0
     for i in range(len(x)):
-        b = bits[i] >> shift
+        b = bits[i] >> _HIST_SHIFT
         if b0 <= b <= b1:
             sel[j] = x[i]
             j += 1
@@ -629,13 +640,13 @@ def _differ_nb(sa, sb, label, shift):  # noqa: ANN001, ANN202
 
 @numba.njit(cache=True, nogil=True)
 def _edge_sums_nb(key, mul, slots, label, w, nk):  # noqa: ANN001, ANN202
-    """Sum of ``w[slots]`` and count per key ``key * mul + label[slots // 6]`` (``label``
-    ignored when ``mul == 1``), in one pass."""
+    """Sum of ``w`` (one per slot) and count per key ``key * mul + label[slots // 6]``
+    (``label`` ignored when ``mul == 1``), in one pass."""
     tot = np.zeros(nk)
     cnt = np.zeros(nk, np.int64)
     for i in range(len(key)):
         k = key[i] * mul + (label[slots[i] // 6] if mul > 1 else 0)
-        tot[k] += w[slots[i]]
+        tot[k] += w[i]
         cnt[k] += 1
     return tot, cnt
 
@@ -730,61 +741,96 @@ _VERTEX_EDGES = np.array([[0, 1, 2], [0, 3, 4], [1, 3, 5], [2, 4, 5]], dtype=np.
 
 
 @numba.njit(cache=True, nogil=True)
-def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound):  # noqa: ANN001, ANN202
-    """Per tet: float orientation det, 6 dihedral angles; the tets whose det is within
-    ``cbound`` times Shewchuk's permanent of 0 (sign uncertain); the sums and counts of the
-    4 solid angles per vertex and, when ``rmul > 1``, per key ``vertex * rmul + region``.
-    One fused loop."""
+def _tet_frame_nb(pts, tets, t, n):  # noqa: ANN001, ANN202
+    """Tet ``t``: its float orientation det and Shewchuk's permanent; ``n`` (4, 3) gets the
+    unit outward normals of the faces opposite its vertices."""
+    a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+    e1x, e1y, e1z = pts[b, 0] - pts[a, 0], pts[b, 1] - pts[a, 1], pts[b, 2] - pts[a, 2]
+    e2x, e2y, e2z = pts[c, 0] - pts[a, 0], pts[c, 1] - pts[a, 1], pts[c, 2] - pts[a, 2]
+    e3x, e3y, e3z = pts[d, 0] - pts[a, 0], pts[d, 1] - pts[a, 1], pts[d, 2] - pts[a, 2]
+    # outward normals of the faces opposite vertices 1, 2, 3 (and 0 = minus their sum)
+    n[1, 0] = e3y * e2z - e3z * e2y
+    n[1, 1] = e3z * e2x - e3x * e2z
+    n[1, 2] = e3x * e2y - e3y * e2x
+    n[2, 0] = e1y * e3z - e1z * e3y
+    n[2, 1] = e1z * e3x - e1x * e3z
+    n[2, 2] = e1x * e3y - e1y * e3x
+    n[3, 0] = e2y * e1z - e2z * e1y
+    n[3, 1] = e2z * e1x - e2x * e1z
+    n[3, 2] = e2x * e1y - e2y * e1x
+    for j in range(3):
+        n[0, j] = -(n[1, j] + n[2, j] + n[3, j])
+    det = -(e1x * n[1, 0] + e1y * n[1, 1] + e1z * n[1, 2])
+    perm = (abs(e1x) * (abs(e2y) * abs(e3z) + abs(e2z) * abs(e3y))
+            + abs(e1y) * (abs(e2z) * abs(e3x) + abs(e2x) * abs(e3z))
+            + abs(e1z) * (abs(e2x) * abs(e3y) + abs(e2y) * abs(e3x)))
+    for f in range(4):
+        ln = np.sqrt(n[f, 0] ** 2 + n[f, 1] ** 2 + n[f, 2] ** 2)
+        if ln > 0:
+            n[f, 0] /= ln
+            n[f, 1] /= ln
+            n[f, 2] /= ln
+    return det, perm
+
+
+@numba.njit(cache=True, nogil=True)
+def _cos_dihedral_nb(n, ef, k):  # noqa: ANN001, ANN202
+    """Cosine of the dihedral angle at local edge ``k`` from the unit normals ``n``."""
+    fa, fb = ef[k, 0], ef[k, 1]
+    cs = -(n[fa, 0] * n[fb, 0] + n[fa, 1] * n[fb, 1] + n[fa, 2] * n[fb, 2])
+    return min(1.0, max(-1.0, cs))
+
+
+@numba.njit(cache=True, nogil=True)
+def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound,  # noqa: ANN001, ANN202
+                        edges, cand, n_cand):  # noqa: ANN001
+    """Per tet: float orientation det; the tets whose det is within ``cbound`` times
+    Shewchuk's permanent of 0 (sign uncertain); the dihedral angles at the local edges
+    whose ends are both ``cand`` (``n_cand`` of them, in slot order ``6 t + e``); the
+    histogram of all dihedral angles (:data:`_HIST_SHIFT`), their min and max and the
+    number that are not non-negative numbers; the sums and counts of the 4 solid angles
+    per vertex and, when ``rmul > 1``, per key ``vertex * rmul + region``. One fused loop,
+    no (m, 6) array."""
     m = tets.shape[0]
     det = np.empty(m)
     unsure = np.empty(16, np.int64)
     n_unsure = 0
-    dih = np.empty((m, 6))
+    wcand = np.empty(n_cand)
+    hist = np.zeros((np.int64(1) << (63 - _HIST_SHIFT)) + 1, np.int64)
+    lo, hi, n_odd = np.inf, -np.inf, 0
+    buf = np.empty(1)
+    bits = buf.view(np.int64)
     nv = len(pts)
     tot = np.zeros(nv)
     cnt = np.zeros(nv, np.int64)
     rtot = np.zeros(nv * rmul if rmul > 1 else 0)
     rcnt = np.zeros(nv * rmul if rmul > 1 else 0, np.int64)
     n = np.empty((4, 3))
+    dih = np.empty(6)
+    j = 0
     for t in range(m):
-        a, b, c, d = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
-        e1x, e1y, e1z = pts[b, 0] - pts[a, 0], pts[b, 1] - pts[a, 1], pts[b, 2] - pts[a, 2]
-        e2x, e2y, e2z = pts[c, 0] - pts[a, 0], pts[c, 1] - pts[a, 1], pts[c, 2] - pts[a, 2]
-        e3x, e3y, e3z = pts[d, 0] - pts[a, 0], pts[d, 1] - pts[a, 1], pts[d, 2] - pts[a, 2]
-        # outward normals of the faces opposite vertices 1, 2, 3 (and 0 = minus their sum)
-        n[1, 0] = e3y * e2z - e3z * e2y
-        n[1, 1] = e3z * e2x - e3x * e2z
-        n[1, 2] = e3x * e2y - e3y * e2x
-        n[2, 0] = e1y * e3z - e1z * e3y
-        n[2, 1] = e1z * e3x - e1x * e3z
-        n[2, 2] = e1x * e3y - e1y * e3x
-        n[3, 0] = e2y * e1z - e2z * e1y
-        n[3, 1] = e2z * e1x - e2x * e1z
-        n[3, 2] = e2x * e1y - e2y * e1x
-        for j in range(3):
-            n[0, j] = -(n[1, j] + n[2, j] + n[3, j])
-        det[t] = -(e1x * n[1, 0] + e1y * n[1, 1] + e1z * n[1, 2])
-        perm = (abs(e1x) * (abs(e2y) * abs(e3z) + abs(e2z) * abs(e3y))
-                + abs(e1y) * (abs(e2z) * abs(e3x) + abs(e2x) * abs(e3z))
-                + abs(e1z) * (abs(e2x) * abs(e3y) + abs(e2y) * abs(e3x)))
-        if abs(det[t]) <= cbound * perm:
+        d, perm = _tet_frame_nb(pts, tets, t, n)
+        det[t] = d
+        if abs(d) <= cbound * perm:
             if n_unsure == len(unsure):
                 unsure = np.concatenate((unsure, np.empty(len(unsure), np.int64)))
             unsure[n_unsure] = t
             n_unsure += 1
-        for f in range(4):
-            ln = np.sqrt(n[f, 0] ** 2 + n[f, 1] ** 2 + n[f, 2] ** 2)
-            if ln > 0:
-                n[f, 0] /= ln
-                n[f, 1] /= ln
-                n[f, 2] /= ln
         for k in range(6):
-            fa, fb = ef[k, 0], ef[k, 1]
-            cs = -(n[fa, 0] * n[fb, 0] + n[fa, 1] * n[fb, 1] + n[fa, 2] * n[fb, 2])
-            cs = min(1.0, max(-1.0, cs))
-            dih[t, k] = np.arccos(cs)
+            x = np.arccos(_cos_dihedral_nb(n, ef, k))
+            dih[k] = x
+            if x >= 0.0:
+                buf[0] = x
+                hist[bits[0] >> _HIST_SHIFT] += 1
+                lo = min(lo, x)
+                hi = max(hi, x)
+            else:  # NaN
+                n_odd += 1
+            if cand[tets[t, edges[k, 0]]] and cand[tets[t, edges[k, 1]]]:
+                wcand[j] = x
+                j += 1
         for v in range(4):
-            sv = dih[t, ve[v, 0]] + dih[t, ve[v, 1]] + dih[t, ve[v, 2]] - np.pi
+            sv = dih[ve[v, 0]] + dih[ve[v, 1]] + dih[ve[v, 2]] - np.pi
             key = tets[t, v]
             tot[key] += sv
             cnt[key] += 1
@@ -792,41 +838,116 @@ def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound):  # noqa: ANN00
                 key = key * rmul + region[t]
                 rtot[key] += sv
                 rcnt[key] += 1
-    return det, unsure[:n_unsure].copy(), dih, tot, cnt, rtot, rcnt
+    return (det, unsure[:n_unsure].copy(), wcand, hist, lo, hi, n_odd, tot, cnt, rtot, rcnt)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dihedral_select_nb(pts, tets, ef, b0, b1, cs_lo, cs_hi, n_sel):  # noqa: ANN001, ANN202
+    """The dihedral angles in histogram buckets ``b0 ... b1`` (``n_sel`` of them), computed
+    as :func:`_geometry_kernel_nb` does; the arc cosine only where the cosine lies in
+    ``[cs_lo, cs_hi]`` (which contains every angle of those buckets)."""
+    sel = np.empty(n_sel)
+    buf = np.empty(1)
+    bits = buf.view(np.int64)
+    n = np.empty((4, 3))
+    j = 0
+    for t in range(tets.shape[0]):
+        _tet_frame_nb(pts, tets, t, n)
+        for k in range(6):
+            cs = _cos_dihedral_nb(n, ef, k)
+            if cs_lo <= cs <= cs_hi:
+                x = np.arccos(cs)
+                buf[0] = x
+                if b0 <= (bits[0] >> _HIST_SHIFT) <= b1 and j < n_sel:
+                    sel[j] = x
+                    j += 1
+    return sel[:j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _dihedrals_nb(pts, tets, ef):  # noqa: ANN001, ANN202
+    """All dihedral angles ``(m, 6)``, as :func:`_geometry_kernel_nb` computes them."""
+    out = np.empty((tets.shape[0], 6))
+    n = np.empty((4, 3))
+    for t in range(tets.shape[0]):
+        _tet_frame_nb(pts, tets, t, n)
+        for k in range(6):
+            out[t, k] = np.arccos(_cos_dihedral_nb(n, ef, k))
+    return out
 
 
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: ANN201
-                  region: NDArray[np.int64] | None = None, max_exact: int = 20000):
+                  region: NDArray[np.int64] | None = None, cand: NDArray[np.bool_] | None = None,
+                  n_cand: int | None = None, max_exact: int = 20000):
     """Tets of non-positive orientation (exact sign where the float sign is uncertain),
-    volume, dihedral angles (radians, at the 6 local edges) and the solid angles
-    (steradians) of the tets' corners summed per vertex and, with ``region`` of several ids,
-    per vertex and region.
+    volume, dihedral angle figures, the dihedral angles (radians) at the tet edges with both
+    ends in ``cand`` and the solid angles (steradians) of the tets' corners summed per
+    vertex and, with ``region`` of several ids, per vertex and region.
 
     Returns
     -------
     bad : (k,) int
         Indices of the tets whose orientation sign is not positive.
     volume : (m,) float
-    dihedral : (m, 6) float
+    dihedral : dict
+        Min, median and max dihedral angle in degrees (:func:`_dihedral_stats` of all).
+    wcand : (n_cand,) float
+        Dihedral angles at the tet-edge slots ``6 t + e`` (local edge ``e`` of
+        ``TET_EDGES``) whose ends are both ``cand``, in slot order (all slots without
+        ``cand``).
     vsums : list of (sum, count) pairs
         Per vertex ``(n,)``; with several regions also per key
         ``vertex * (max region + 1) + region``.
     """
+    pts = np.ascontiguousarray(pts, np.float64)
+    tets = np.ascontiguousarray(tets, np.int64)
     multi = region is not None and len(region) and int((np.bincount(region) > 0).sum()) > 1
     rmul = int(region.max()) + 1 if multi else 1
+    if cand is None:
+        cand, n_cand = np.ones(len(pts), bool), 6 * len(tets)
     # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
     eps = np.finfo(float).eps
-    det, unsure, dih, tot, cnt, rtot, rcnt = _geometry_kernel_nb(
-        np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(tets, np.int64),
-        _EDGE_FACES, _VERTEX_EDGES,
+    det, unsure, wcand, hist, lo, hi, n_odd, tot, cnt, rtot, rcnt = _geometry_kernel_nb(
+        pts, tets, _EDGE_FACES, _VERTEX_EDGES,
         np.ascontiguousarray(region if multi else np.zeros(len(tets), np.int64), np.int64),
-        rmul, float(8.0 * (7.0 + 56.0 * eps) * eps))
+        rmul, float(8.0 * (7.0 + 56.0 * eps) * eps), TET_EDGES, cand, int(n_cand))
     vsums = [(tot, cnt)] + ([(rtot, rcnt)] if multi else [])
     bad = ~(det > 0)       # a NaN det counts as non-positive
     for i in unsure[:max_exact]:
         bad[i] = _exact_orient(pts[tets[i]]) <= 0
     det /= 6.0
-    return np.flatnonzero(bad), det, dih, vsums
+    return np.flatnonzero(bad), det, _dihedral_figures(pts, tets, hist, lo, hi, n_odd), \
+        wcand, vsums
+
+
+def _dihedral_figures(pts, tets, hist, lo, hi, n_odd):  # noqa: ANN001, ANN202
+    """:func:`_dihedral_stats` of all dihedral angles of the mesh from their histogram: the
+    median's buckets recomputed, never an (m, 6) array (but for NaN angles)."""
+    k = 6 * len(tets)
+    if k == 0 or n_odd:
+        return _dihedral_stats(_dihedrals_nb(pts, tets, _EDGE_FACES))
+    k0, k1 = (k // 2 - 1 if k % 2 == 0 else k // 2), k // 2
+    b0, b1, base, n_sel = _hist_buckets_nb(hist, k0, k1)
+    a_lo, a_hi = np.array([b0 << _HIST_SHIFT, (b1 + 1) << _HIST_SHIFT], np.int64).view(float)
+    # every angle of those buckets has its cosine in [cos a_hi, cos a_lo] (arccos is
+    # decreasing, within an ulp or so)
+    cs_lo = -np.inf if a_hi >= np.pi else float(np.cos(a_hi)) - 1e-12
+    cs_hi = float(np.cos(a_lo)) + 1e-12
+    sel = _dihedral_select_nb(pts, tets, _EDGE_FACES, b0, b1, cs_lo, cs_hi, n_sel)
+    if len(sel) != n_sel:  # pragma: no cover - the cosine filter missed one: the plain way
+        return _dihedral_stats(_dihedrals_nb(pts, tets, _EDGE_FACES))
+    sel.sort()
+    return _dihedral_degrees(lo, hi, sel[k0 - base], sel[k1 - base], k % 2 == 0)
+
+
+def _dihedral_degrees(lo: float, hi: float, a: float, b: float, even: bool
+                      ) -> dict[str, float | None]:
+    """The figures of :func:`_dihedral_stats` from the min, the max and the two middle
+    values (radians)."""
+    med = np.degrees(np.array([a, b]))
+    med = float(med.mean()) if even else float(med[1])
+    return {"min_dihedral_deg": float(np.degrees(lo)), "median_dihedral_deg": med,
+            "max_dihedral_deg": float(np.degrees(hi))}
 
 
 def _dihedral_stats(dih: NDArray[np.float64]) -> dict[str, float | None]:
@@ -839,11 +960,10 @@ def _dihedral_stats(dih: NDArray[np.float64]) -> dict[str, float | None]:
     k = len(x) // 2
     if lo >= 0.0 and math.isfinite(hi):
         a, b = _order_stats_nb(x, k - 1 if len(x) % 2 == 0 else k, k)
-        med = np.degrees(np.array([a, b]))
-        med = float(med.mean()) if len(x) % 2 == 0 else float(med[1])
-    else:  # NaN or negative angles (degenerate input): the plain way
-        med = float(np.median(np.degrees(x)))
-    return {"min_dihedral_deg": float(np.degrees(lo)), "median_dihedral_deg": med,
+        return _dihedral_degrees(lo, hi, a, b, len(x) % 2 == 0)
+    # NaN or negative angles (degenerate input): the plain way
+    return {"min_dihedral_deg": float(np.degrees(lo)),
+            "median_dihedral_deg": float(np.median(np.degrees(x))),
             "max_dihedral_deg": float(np.degrees(hi))}
 
 
@@ -1234,14 +1354,18 @@ def verify(
     t1 = time.perf_counter()
     # solid angles summed per vertex (and per vertex and region): all P6 needs of them
     multi = int((np.bincount(region) > 0).sum()) > 1
+    # the tet edges that can be on a (region) surface: their dihedral angles are all P5
+    # needs of them
+    edges = _surface_edge_candidates(tets, region, sa, sb, bfaces, n, multi)
     if m:
-        bad, vol, dih_rad, vsums = _tet_geometry(pts, tets, region)
+        bad, vol, dih_fig, edges["dihedral"], vsums = _tet_geometry(
+            pts, tets, region, edges["cand"], len(edges["slots"]))
     else:
-        bad, vol, dih_rad = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6))
+        bad, vol, dih_fig = np.zeros(0, np.int64), np.zeros(0), _dihedral_stats(np.zeros(0))
+        edges["dihedral"] = np.zeros(0)
         vsums = [(np.zeros(n), np.zeros(n, np.int64))]
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
-           "min_volume": float(vol.min()) if m else None,
-           **_dihedral_stats(dih_rad)}
+           "min_volume": float(vol.min()) if m else None, **dih_fig}
     ok = m > 0 and len(bad) == 0 and len(dup_t) == 0
     if m == 0:
         msg = "the mesh has no tets"
@@ -1266,9 +1390,9 @@ def verify(
     t1 = time.perf_counter()
 
     # ---- edges and manifoldness
-    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bslots, dih_rad, vsums,
+    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,
                                    centre, multi=multi)
-    del dih_rad
+    del edges
     props["P5"], props["P6"] = p5, p6
     times["P5 P6 manifold"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -1528,7 +1652,22 @@ def _edge_codes(faces: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
-def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN001, ANN202
+def _surface_edge_candidates(tets, region, sa, sb, bfaces, n, multi):  # noqa: ANN001, ANN202
+    """The tet edges that can lie on the surface or, with several regions (``multi``), on
+    a region surface: those with both ends on a surface face or an interface face. Returns
+    a dict: ``iface`` (which face pairs ``sa``, ``sb`` are interfaces), ``ifa``, ``ifb``
+    (their vertex rows from either side), ``cand`` (the vertices), ``slots`` (tet-edge slots
+    ``6 t + e``) and ``code`` (their edge codes ``min * n + max``)."""
+    iface = _differ_nb(sa, sb, region, 2) if multi else np.zeros(len(sa), bool)
+    ifa, ifb = _face_rows(tets, sa[iface]), _face_rows(tets, sb[iface])
+    cand = np.zeros(n, bool)
+    cand[bfaces.ravel()] = True
+    cand[ifa.ravel()] = True
+    slots, code = _edge_slots_nb(tets, TET_EDGES, cand, n)
+    return {"iface": iface, "ifa": ifa, "ifb": ifb, "cand": cand, "slots": slots, "code": code}
+
+
+def _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,  # noqa: ANN001, ANN202
                     centre, *,
                     multi):  # noqa: ANN001
     """P5 and P6 on the whole mesh and, with several regions, per region.
@@ -1544,17 +1683,9 @@ def _check_manifold(pts, tets, region, sa, sb, bslots, dih, vsums,  # noqa: ANN0
     region`` (from :func:`_tet_geometry`).
     """
     n = len(pts)
-    bfaces = _face_rows(tets, bslots)
-    bowner = bslots // 4
-    iface = _differ_nb(sa, sb, region, 2) if multi else np.zeros(len(sa), bool)
-    ifa, ifb = _face_rows(tets, sa[iface]), _face_rows(tets, sb[iface])
-    cand = np.zeros(n, bool)
-    cand[bfaces.ravel()] = True
-    cand[ifa.ravel()] = True
-    slots, ecode = _edge_slots_nb(tets, TET_EDGES, cand, n)
-    evals, einv, _, _, _ = _uniq(ecode)
-    del ecode
-    wdih = dih.reshape(-1)
+    iface, ifa, ifb, slots = edges["iface"], edges["ifa"], edges["ifb"], edges["slots"]
+    evals, einv, _, _, _ = _uniq(edges.pop("code"))
+    wdih = edges["dihedral"]
     sk_all = np.searchsorted(evals, _edge_codes(bfaces, n).ravel())
     two_pi, four_pi = 2.0 * np.pi, 4.0 * np.pi
     tol = 1e-6
