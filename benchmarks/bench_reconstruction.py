@@ -42,12 +42,27 @@ def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _current_rss_mib() -> float:
+def _status_mib(key: str) -> float:
     with open("/proc/self/status") as fh:
         for line in fh:
-            if line.startswith("VmRSS:"):
+            if line.startswith(key + ":"):
                 return float(line.split()[1]) / 1024.0
     return float("nan")
+
+
+def _current_rss_mib() -> float:
+    return _status_mib("VmRSS")
+
+
+def _reset_peak_rss() -> bool:
+    """Reset the process's peak RSS (``VmHWM``, Linux >= 4.0) so that the next
+    ``_status_mib("VmHWM")`` is the peak of what runs in between."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        return False
+    return True
 
 
 # ----------------------------------------------------------------------------- worker
@@ -115,6 +130,8 @@ def worker(spec: dict) -> dict:
     # peak of the baseline and the reconstruction(s) alone, before verify and the raster
     # pipeline add theirs
     out["peak_rss_reconstruct_mib"] = _rss_mib()
+    # verify's own peak (the mesh included): the kernel's high-water mark reset before it
+    hwm = _reset_peak_rss()
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         rep = verify(mesh, stack)
@@ -124,6 +141,8 @@ def worker(spec: dict) -> dict:
         return out
     out["verify_time"] = time.perf_counter() - t0
     out["verify_cpu"] = time.process_time() - c0
+    if hwm:
+        out["peak_rss_verify_mib"] = _status_mib("VmHWM")
     out["verify_times"] = rep.counts.get("times", {})
     out["passed"] = rep.passed
     out["failed"] = rep.failed
@@ -241,7 +260,7 @@ def table_stages(rows: list[dict]) -> str:
     head = ("| input | contour pts | slices | tets | slices s | delaunay s | classify s | "
             "repair s | subdivide s | **total s** | CGAL bare s (insert+extract) | **ratio** | "
             "ratio of CPU s | verify s (÷ total, ÷ CPU) | verified | peak RSS MiB: "
-            "reconstruct / with verify |")
+            "reconstruct / verify alone (mesh included) / whole run |")
     lines = [head, "|" + "---|" * 16]
     for r in rows:
         if "error" in r:
@@ -260,7 +279,8 @@ def table_stages(rows: list[dict]) -> str:
                 f"{_f(b['total'])} ({_f(b['insert'])}+{_f(b['extract'])}) | "
                 f"**{_f(t['total'] / b['total'])}** | {_f(t['cpu'] / b['cpu'])} | – | "
                 f"not run: {r['verify_error']} | "
-                f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / {_f(r['peak_rss_mib'], '.0f')} |")
+                f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / – / "
+                f"{_f(r['peak_rss_mib'], '.0f')} |")
             continue
         ver = "yes" if r["passed"] else "no: " + ",".join(r["failed"])
         lines.append(
@@ -270,7 +290,8 @@ def table_stages(rows: list[dict]) -> str:
             f"({_f(b['insert'])}+{_f(b['extract'])}) | **{_f(t['total'] / b['total'])}** | "
             f"{_f(t['cpu'] / b['cpu'])} | {_f(r['verify_time'])} "
             f"({_f(r['verify_time'] / t['total'])}, {_f(r['verify_cpu'] / t['cpu'])}) | {ver} | "
-            f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / {_f(r['peak_rss_mib'], '.0f')} |")
+            f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / "
+            f"{_f(r.get('peak_rss_verify_mib'), '.0f')} / {_f(r['peak_rss_mib'], '.0f')} |")
     return "\n".join(lines)
 
 
