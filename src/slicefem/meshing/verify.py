@@ -313,11 +313,13 @@ def _groups_nb(sc, order):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _components_nb(n, a, b, shift):  # noqa: ANN001, ANN202
+def _components_nb(n, a, b, shift, like):  # noqa: ANN001, ANN202
     """Connected components (union-find) of ``n`` nodes linked by ``a[i] >> shift`` –
     ``b[i] >> shift``, numbered 0, 1, … in the order of their smallest node (as scipy's
-    ``connected_components``)."""
-    parent = np.arange(n)
+    ``connected_components``); one array of ``like``'s dtype, labelled in place."""
+    parent = np.empty(n, like.dtype)
+    for i in range(n):
+        parent[i] = i
     for i in range(len(a)):
         x, y = a[i] >> shift, b[i] >> shift
         while parent[x] != x:
@@ -330,20 +332,21 @@ def _components_nb(n, a, b, shift):  # noqa: ANN001, ANN202
             parent[y] = x
         elif y < x:
             parent[x] = y
-    lab = np.empty(n, np.int64)
+    # roots are the smallest members (parent[i] <= i): in increasing order, each node's
+    # parent already points at its root
+    for i in range(n):
+        parent[i] = parent[parent[i]]
+    # then the label of each root, in increasing order, in place: a node's entry still
+    # holds its root (smaller, so already relabelled) when its turn comes
     k = 0
-    for i in range(n):  # roots are the smallest members: parent[i] <= i, labelled before i
+    for i in range(n):
         r = parent[i]
         if r == i:
-            lab[i] = k
+            parent[i] = k
             k += 1
         else:
-            r = parent[r]
-            while parent[r] != r:
-                r = parent[r]
-            parent[i] = r
-            lab[i] = lab[r]
-    return lab
+            parent[i] = parent[r]
+    return parent
 
 
 @numba.njit(cache=True, nogil=True)
@@ -699,7 +702,7 @@ def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64], shif
     """Connected-component label of each node of the graph with links ``a[i]–b[i]`` (node
     ids ``a >> shift``: ``shift=2`` links the tets of face slots ``4 t + f``)."""
     return _components_nb(int(n_nodes), np.ascontiguousarray(a), np.ascontiguousarray(b),
-                          int(shift))
+                          int(shift), np.empty(0, _slot_dtype(n_nodes)))
 
 
 def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
