@@ -498,7 +498,7 @@ def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
     assert part[2] == got[2] and 0 < len(slots) < 6 * len(tets)
 
 
-def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder):
+def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder, monkeypatch):
     mesh, stack = cylinder
     # repeat an interior tet (its 4 faces shared): each of its faces is then in 3 tets
     f = np.sort(mesh.tets[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]], axis=2)
@@ -512,6 +512,15 @@ def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder):
                                atol=1e-12)
     assert not rep["P2"].passed and f2["n_faces_in_3_or_more_tets"] == 4
     assert f2["n_surface_faces"] == verify(mesh, stack)["P2"].figures["n_surface_faces"]
+    # faces sorted by ranges of their smallest vertex (as for large meshes): the same report
+    import sys
+
+    monkeypatch.setattr(sys.modules["slicefem.meshing.verify"], "FACE_CHUNK", 64)
+    got = verify(TetMesh(mesh.points, tets, np.r_[mesh.region, mesh.region[inner]]), stack)
+    a, b = rep.to_dict(), got.to_dict()
+    for d in (a, b):
+        d.pop("time_s"), d["counts"].pop("times")
+    assert a == b
 
 
 def test_row_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypatch):

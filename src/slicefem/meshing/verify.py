@@ -239,36 +239,43 @@ def _face_key_nb(tets, faces, t, f, n):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _sorted_faces_nb(tets, faces, n, like):  # noqa: ANN001, ANN202
+def _sorted_faces_nb(tets, faces, n, like, v0=-1, v1=-1, par=None):  # noqa: ANN001, ANN202
     """The face slots ``4 t + f`` stably sorted by (smallest vertex, code of the other two):
     a counting sort on the smallest vertex (mesh order keeps it local), then each run
     sorted by the code; the keys are computed in each pass, never stored unsorted.
+    Only the faces whose smallest vertex lies in ``[v0, v1)`` when given (default: all).
     Returns the order (slots of ``like``'s dtype), where each smallest-vertex value (from
-    the smallest in ``tets``) starts in it, the codes in that order, and each slot's
-    permutation parity."""
+    ``v0``, default the smallest in ``tets``) starts in it, the codes in that order, and
+    each slot's permutation parity (written into ``par`` when given, for the slots of the
+    range only)."""
     m = tets.shape[0]
-    k = 4 * m
-    v0 = tets.min() if m else 0
-    n_lead = (tets.max() - v0 + 1) if m else 0
+    if v0 < 0:
+        v0 = tets.min() if m else 0
+        v1 = (tets.max() + 1) if m else 0
+    n_lead = max(v1 - v0, 0)
     start = np.zeros(n_lead + 1, np.int64)
-    par = np.empty(k, np.int8)
+    if par is None:
+        par = np.empty(4 * m, np.int8)
     for t in range(m):
         for f in range(4):
             a, _, p = _face_key_nb(tets, faces, t, f, n)
-            start[a - v0 + 1] += 1
-            par[4 * t + f] = p
+            if v0 <= a < v1:
+                start[a - v0 + 1] += 1
+                par[4 * t + f] = p
     for b in range(n_lead):
         start[b + 1] += start[b]
+    k = start[n_lead]
     pos = start[:-1].copy()
     order = np.empty(k, like.dtype)
     sc = np.empty(k, np.int64)
     for t in range(m):
         for f in range(4):
             a, r, _ = _face_key_nb(tets, faces, t, f, n)
-            q = pos[a - v0]
-            order[q] = 4 * t + f
-            sc[q] = r
-            pos[a - v0] = q + 1
+            if v0 <= a < v1:
+                q = pos[a - v0]
+                order[q] = 4 * t + f
+                sc[q] = r
+                pos[a - v0] = q + 1
     for b in range(n_lead):
         s, e = start[b], start[b + 1]
         if e - s <= 1:
@@ -286,6 +293,58 @@ def _sorted_faces_nb(tets, faces, n, like):  # noqa: ANN001, ANN202
             order[s:e] = order[s:e][o]
             sc[s:e] = sc[s:e][o]
     return order, start, sc, par
+
+
+@numba.njit(cache=True, nogil=True)
+def _lead_counts_nb(tets, faces, n):  # noqa: ANN001, ANN202
+    """Number of face slots per smallest vertex, ``(n,)``."""
+    out = np.zeros(n, np.int64)
+    for t in range(tets.shape[0]):
+        for f in range(4):
+            out[_face_key_nb(tets, faces, t, f, n)[0]] += 1
+    return out
+
+
+#: Face slots sorted in one pass at most; a larger mesh is sorted by ranges of the faces'
+#: smallest vertex, one pass over the tets per range (bounds the sort's 12 bytes a slot).
+FACE_CHUNK = 1 << 25
+
+
+def _faces(tets: NDArray[np.int64], n: int):  # noqa: ANN202
+    """The faces of the mesh (:func:`_face_runs_nb` on the slots sorted by
+    :func:`_sorted_faces_nb`), at most :data:`FACE_CHUNK` slots sorted at a time: the same
+    arrays as one sort of all. Returns ``(sa, sb, same, one, oslots, ostart, ocount, nf,
+    par)``: the slots of the faces in 3 or more tets are ``oslots[ostart[g]:ostart[g] +
+    ocount[g]]`` (sorted order), ``par`` each slot's permutation parity."""
+    m = len(tets)
+    like = np.empty(0, _slot_dtype(4 * m))
+    ranges = [(-1, -1)]
+    if 4 * m > FACE_CHUNK:
+        cum = np.cumsum(_lead_counts_nb(tets, TET_FACES, n))
+        cuts = np.searchsorted(cum, np.arange(1, cum[-1] // FACE_CHUNK + 1) * FACE_CHUNK,
+                               side="right")
+        bounds = np.unique(np.r_[0, cuts, n])
+        ranges = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+    par = np.empty(4 * m, np.int8)
+    parts = []
+    for v0, v1 in ranges:
+        order, start, sc, _ = _sorted_faces_nb(tets, TET_FACES, n, like, v0, v1, par)
+        sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(order, start, sc, par)
+        del start, sc
+        og = [order[a:a + c] for a, c in zip(ostart.tolist(), ocount.tolist())]
+        parts.append((sa, sb, same, one, og, ocount, nf))
+        del order
+    if len(parts) == 1:
+        sa, sb, same, one, og, ocount, nf = parts[0]
+    else:
+        sa, sb, same, one = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        og = [g for p in parts for g in p[4]]
+        ocount = np.concatenate([p[5] for p in parts])
+        nf = sum(p[6] for p in parts)
+    del parts
+    oslots = np.concatenate([like] + og)
+    ostart = np.cumsum(ocount) - ocount
+    return sa, sb, same, one, oslots, ostart, ocount, nf, par
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1310,17 +1369,14 @@ def verify(
     # ---- faces first (their sort is the largest temporary; the per-tet angles come after)
     t1 = time.perf_counter()
     # faces: the slots sorted by (smallest vertex, other two); runs of equal keys
-    order, fstart, frest, fpar = _sorted_faces_nb(tets, TET_FACES, max(n, 1),
-                                                  np.empty(0, _slot_dtype(4 * m)))
-    sa, sb, same_side, bslots, ostart, ocount, nf = _face_runs_nb(order, fstart, frest, fpar)
-    del frest, fstart
+    sa, sb, same_side, bslots, oslots, ostart, ocount, nf, fpar = _faces(tets, max(n, 1))
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
     pa_, pb_ = sa[same_side], sb[same_side]
     if len(ostart):
         ga = np.concatenate([s + np.arange(c - 1) for s, c in zip(ostart[:100000],
                                                                  ocount[:100000])])
-        oa, ob = order[ga], order[ga + 1]
+        oa, ob = oslots[ga], oslots[ga + 1]
         ss = fpar[oa] == fpar[ob]
         pa_, pb_ = np.r_[pa_, oa[ss]], np.r_[pb_, ob[ss]]
     del fpar
@@ -1343,10 +1399,10 @@ def verify(
            "n_faces_in_3_or_more_tets": len(ostart), "n_same_side_neighbours": int(same_side.sum()),
            "n_duplicate_points": n_dup_pts}
     ok = len(ostart) == 0 and not same_side.any() and n_dup_pts == 0
-    where = _where(np.r_[pts[_face_rows(tets, order[ostart[:_MAX_WHERE]])].mean(axis=1),
+    where = _where(np.r_[pts[_face_rows(tets, oslots[ostart[:_MAX_WHERE]])].mean(axis=1),
                          pts[_face_rows(tets, sa[same_side][:_MAX_WHERE])].mean(axis=1)]
                    + centre) + dup_pt_where
-    del order
+    del oslots
     msg = ("every face in 1 or 2 tets" if ok else
            f"{len(ostart)} faces in ≥3 tets, {int(same_side.sum())} face neighbours on the same "
            f"side, {n_dup_pts} repeated point coordinates")
