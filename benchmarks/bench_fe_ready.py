@@ -13,11 +13,12 @@ On the same contour stacks:
 Figures: time, tet count, min / 1st percentile / median of the minimum dihedral angle, min
 radius ratio, slice error (``verify``'s P3: the largest relative area error and symmetric
 difference of the sections at the input slices), Hausdorff distance to the analytic surface
-(2D Hausdorff of the mesh surface's sections with the analytic sections, at 3 heights per
-slab between the first and last slice; phantoms only), and the void check (the fraction of
-sample points well inside the void, e.g. the pulp when only enamel and dentin are modelled,
-at the slice planes and, apart, half-way between them, that lie inside the mesh: 0 when the
-cavity stays hollow; see ``void_points``).
+(symmetric, in 3D, between the mesh's boundary surface and the phantom's surface clipped to
+the first and last slice, caps and nearly horizontal parts included, both sampled every
+``HAUSDORFF_STEP`` × the stack's x extent, so exact to about that; phantoms only), and
+the void check (the fraction of sample points well inside the void, e.g. the pulp when only
+enamel and dentin are modelled, at the slice planes and, apart, half-way between them, that
+lie inside the mesh: 0 when the cavity stays hollow; see ``void_points``).
 
 Run ``.venv/bin/python benchmarks/bench_fe_ready.py --quick`` (a few minutes; add
 ``--cases NAME,...`` to choose). Writes ``benchmarks/results/fe_ready[_quick].md``,
@@ -39,6 +40,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+
+#: Sampling step of the Hausdorff measure, times the stack's x extent.
+HAUSDORFF_STEP = 0.01
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -183,36 +187,83 @@ def _dense(segs, step):
     return a[rep] + t[:, None] * (b - a)[rep]
 
 
-def section_hausdorff(surface, phantom, labels, zs, step):
-    """Max over heights of the 2D Hausdorff distance between mesh and analytic sections."""
+def _analytic_regions(phantom, labels, z):
+    """The union of ``labels``' regions of the phantom's section at ``z`` (shapely)."""
     import shapely
-    from scipy.spatial import cKDTree
 
     from slicefem.contours import ContourStack
 
-    worst = 0.0
-    for z in zs:
-        sec = phantom.section(float(z), 4096)
-        if not sec:
-            continue
-        one = ContourStack.from_arrays([float(z)], [[lp for _, lp in sec]], [[lab for lab, _ in sec]],
-                                       label_order=list(phantom.labels)).slices[0]
-        ids = [i + 1 for i, lab in enumerate(phantom.labels) if lab in labels]
-        geom = shapely.union_all([g for r, g in one.region_polygons().items() if r in ids])
-        ring_segs = []
-        for ring in shapely.get_parts(shapely.get_parts(geom.boundary)):
+    sec = phantom.section(float(z), 4096)
+    if not sec:
+        return shapely.Polygon()
+    one = ContourStack.from_arrays([float(z)], [[lp for _, lp in sec]], [[lab for lab, _ in sec]],
+                                   label_order=list(phantom.labels)).slices[0]
+    ids = [i + 1 for i, lab in enumerate(phantom.labels) if lab in labels]
+    return shapely.union_all([g for r, g in one.region_polygons().items() if r in ids])
+
+
+def _grid_in(geom, step):
+    import shapely
+
+    if geom.is_empty:
+        return np.zeros((0, 2))
+    x0, y0, x1, y1 = geom.bounds
+    x, y = np.meshgrid(np.arange(x0, x1 + step, step), np.arange(y0, y1 + step, step))
+    x, y = x.ravel(), y.ravel()
+    inside = shapely.contains_xy(geom, x, y)
+    return np.c_[x[inside], y[inside]]
+
+
+def analytic_surface_points(phantom, labels, z0, z1, step):
+    """Points on the boundary of the phantom's solid (``labels`` only) clipped to
+    ``z0 <= z <= z1``, about ``step`` apart: the section boundaries every ``step`` in z, and
+    the surface between two such heights where it is nearly horizontal (the symmetric
+    difference of the two sections, at mid-height), including the end caps."""
+    import shapely
+
+    hs = np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / step)) + 1))
+    geoms = [_analytic_regions(phantom, labels, h) for h in hs]
+    out = []
+    for h, g in zip(hs, geoms):
+        for ring in shapely.get_parts(shapely.get_parts(g.boundary)):
             c = shapely.get_coordinates(ring)
-            ring_segs.append(np.stack([c[:-1], c[1:]], axis=1))
-        if not ring_segs:
-            continue
-        a_pts = _dense(np.concatenate(ring_segs), step)
-        m_pts = _dense(surface_sections(surface, z), step)
-        if len(m_pts) == 0:
-            return float("inf")
-        d1 = cKDTree(m_pts).query(a_pts)[0].max()
-        d2 = cKDTree(a_pts).query(m_pts)[0].max()
-        worst = max(worst, float(d1), float(d2))
-    return worst
+            p = _dense(np.stack([c[:-1], c[1:]], axis=1), step)
+            out.append(np.c_[p, np.full(len(p), h)])
+    empty = shapely.Polygon()
+    for i in range(len(hs) + 1):
+        a = geoms[i - 1] if i > 0 else empty
+        b = geoms[i] if i < len(hs) else empty
+        zz = hs[0] if i == 0 else hs[-1] if i == len(hs) else 0.5 * (hs[i - 1] + hs[i])
+        p = _grid_in(shapely.symmetric_difference(a, b), step)
+        out.append(np.c_[p, np.full(len(p), zz)])
+    return np.concatenate(out)
+
+
+
+def surface_samples(surface, step):
+    """Points on a triangle surface about ``step`` apart (a barycentric grid per triangle)."""
+    tri = surface.points[surface.faces]
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    n = np.maximum(1, np.ceil(longest / step).astype(int))
+    out = [surface.points[np.unique(surface.faces)]]
+    for k in np.unique(n):
+        t = tri[n == k]
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        keep = i + j <= k
+        w = np.c_[i[keep], j[keep], k - i[keep] - j[keep]] / k
+        out.append(np.einsum("pv,tvd->tpd", w, t).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+def surface_hausdorff(surface, phantom, labels, z0, z1, step):
+    """Symmetric 3D Hausdorff distance between a mesh's boundary surface and the analytic
+    surface of the phantom's solid (``labels``) clipped to the stack's z range, both sampled
+    about ``step`` apart (so it is exact to about ``step``)."""
+    from scipy.spatial import cKDTree
+
+    a = analytic_surface_points(phantom, labels, z0, z1, step)
+    m = surface_samples(surface, step)
+    return float(max(cKDTree(m).query(a)[0].max(), cKDTree(a).query(m)[0].max()))
 
 
 def void_points(phantom, void_id, stack, n=20000, seed=0, margin=0.01):
@@ -266,7 +317,6 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
     rep = verify(mesh, stack)
     p3 = rep["P3"].figures
     zs = stack.z
-    mids = np.concatenate([zs[:-1] + f * np.diff(zs) for f in (0.23, 0.51, 0.77)])  # off vertices
     row = {
         "method": name, "time_s": seconds, "n_tets": int(mesh.n_tets),
         "min_dihedral": float(q["min_dihedral"].min()),
@@ -276,8 +326,8 @@ def measure(name, mesh, seconds, stack, phantom, void_id, labels):
         "slice_area_err": float(p3.get("max_area_rel_error", np.nan)),
         "slice_symdiff": float(p3.get("max_symdiff_rel", np.nan)),
         "verify": bool(rep.passed),
-        "hausdorff": (section_hausdorff(surf, phantom, labels, mids[:: max(1, len(mids) // 30)],
-                                        step=0.01 * float(np.ptp(stack.bounds[[0, 3]])))
+        "hausdorff": (surface_hausdorff(surf, phantom, labels, float(zs[0]), float(zs[-1]),
+                                        step=HAUSDORFF_STEP * float(np.ptp(stack.bounds[[0, 3]])))
                       if phantom is not None else None),
         "void_inside": void_fraction(surf, phantom, void_id, stack) if void_id else None,  # planes, between
     }

@@ -578,3 +578,31 @@ def test_benchmark_void_check_samples_well_inside_the_pulp():
     planes, between = bench.void_fraction(m_hollow.surface(), tooth, pulp, hollow, n=3000)
     assert planes == 0.0 and between < 0.1
     assert bench.void_fraction(m_full.surface(), tooth, pulp, hollow, n=3000) == (1.0, 1.0)
+
+
+def test_benchmark_hausdorff_measures_the_distance_to_the_analytic_surface():
+    """bench_fe_ready's Hausdorff measure: the cylinder's reconstruction lies within the
+    sampling step of the analytic cylinder, and the same mesh shifted sideways by d is at
+    distance d (within the step); shifted up by d, the end caps make it d too."""
+    pytest.importorskip("CGAL")
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    bench = importlib.import_module("bench_fe_ready")
+    from slicefem import phantoms
+    from slicefem.meshing.reconstruct import reconstruct
+
+    cyl = phantoms.get("cylinder")
+    st = cyl.stack(slice_spacing=1.0, points_per_contour=64)
+    mesh = reconstruct(st).mesh
+    step = 0.02 * float(np.ptp(st.bounds[[0, 3]]))
+    z0, z1 = float(st.z[0]), float(st.z[-1])
+
+    def h(m):
+        return bench.surface_hausdorff(m.surface(), cyl, list(st.labels), z0, z1, step)
+
+    assert h(mesh) < step
+    d = 5 * step
+    assert abs(h(mesh.translated([d, 0, 0])) - d) < step
+    assert abs(h(mesh.translated([0, 0, d])) - d) < step
