@@ -97,10 +97,19 @@ def worker(spec: dict) -> dict:
     from slicefem.meshing.reconstruct import reconstruct
     from slicefem.meshing.verify import verify
 
+    # numba kernels come from the on-disk cache once per process (~0.5 s): load them before
+    # the clock runs, so the first input of a worker is not charged for them
+    t0 = time.perf_counter()
+    from slicefem.cases import CASES
+
+    warm = CASES["y_split"].stack()
+    cgal_slab_delaunay(warm)
+    reconstruct(warm)
+    warm_up_s = time.perf_counter() - t0
     rss0 = _current_rss_mib()
     stack, ph = _build(spec)
     out: dict = {"spec": spec, "contour_points": stack.n_points, "slices": stack.n_slices,
-                 "labels": list(stack.labels)}
+                 "labels": list(stack.labels), "warm_up_s": warm_up_s}
     repeat = int(spec.get("repeat", 1))
     best_base, best_rec = None, None
     for _ in range(repeat):
@@ -230,6 +239,11 @@ def plan(quick: bool) -> dict[str, list[dict]]:
               for n in n_sl]
     return {"phantoms": phantoms, "sizes": sizes, "per_contour": per_contour,
             "slices": slices}
+
+
+def _warm_up_range(results: dict) -> str:
+    w = [r["warm_up_s"] for rows in results.values() for r in rows if "warm_up_s" in r]
+    return f"{min(w):.2f}–{max(w):.2f}" if w else "–"
 
 
 def _fit(x, y) -> float:
@@ -433,7 +447,10 @@ def main(argv: list[str] | None = None) -> int:
           "of 2 runs for inputs up to 20k points; the bare CGAL Delaunay (lower bound) is "
           "measured in the same process on the same stack. `ratio` = reconstruct total / bare "
           "CGAL (target ≤ 3); `ratio of CPU s` divides process CPU times instead (robust when "
-          "other jobs share the cores). verify is run separately after the reconstruction.",
+          "other jobs share the cores). verify is run separately after the reconstruction. "
+          "Each worker process first reconstructs and verifies the small `y_split` case "
+          "(loading the numba kernels from their on-disk cache; "
+          f"{_warm_up_range(results)} s per process) before any clock runs.",
           "",
           "## 1. Stage times against the bare CGAL Delaunay", "", "### Phantoms", "",
           table_stages(results["phantoms"]), "", "### Input size (tooth phantom, more points "
