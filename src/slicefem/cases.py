@@ -315,11 +315,22 @@ def _pixel_mask(size: int = 40, n_slices: int = 5, spacing: float = 3.0) -> Cont
     return ContourStack.from_arrays(_heights(n_slices, spacing), loops, source="case:pixel_mask")
 
 
-def _lattice_mask(seed: int = 4, size: int = 20, n_slices: int = 8,
-                  pixel: float = 0.9570312, spacing: float = 1.5) -> ContourStack:
+def _voxel_stack(vol: NDArray, pixel: float, spacing: float, corner: tuple[int, int],
+                 name: str) -> ContourStack:
+    """The contours of a one-label voxel mask with a CT's voxel size, its first voxel at
+    voxel indices ``corner`` from the origin (as in a crop far from the origin), by the
+    label-volume reader's marching squares."""
     from slicefem.io.volumes import contours_from_labels
     from slicefem.volume import ImageVolume
 
+    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
+                      np.array([corner[0] * pixel, corner[1] * pixel, 0.0]), "label")
+    st = contours_from_labels(img, labels={"tooth": 1})
+    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices], source=f"case:{name}")
+
+
+def _lattice_mask(seed: int = 4, size: int = 20, n_slices: int = 8,
+                  pixel: float = 0.9570312, spacing: float = 1.5) -> ContourStack:
     rng = np.random.default_rng(seed)
     x, y = np.mgrid[0:size, 0:size] + 0.5
     vol = np.zeros((size, size, n_slices), np.uint8)
@@ -332,18 +343,11 @@ def _lattice_mask(seed: int = 4, size: int = 20, n_slices: int = 8,
         v = -(x - cx) * np.sin(th) + (y - cy) * np.cos(th)
         vol[..., k] = (u / a) ** 2 + (v / b) ** 2 <= 1
     # a CT's voxel size and a region of interest far from the origin, as in a crop
-    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
-                      np.array([148 * pixel, 66 * pixel, 0.0]), "label")
-    st = contours_from_labels(img, labels={"tooth": 1})
-    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices],
-                                    source="case:lattice_mask")
+    return _voxel_stack(vol, pixel, spacing, (148, 66), "lattice_mask")
 
 
 def _lattice_shift(r: float = 5.0, step: int = 3, n_slices: int = 4, pixel: float = 0.4785156,
                    spacing: float = 1.5, centre: tuple[int, int] = (19, 7)) -> ContourStack:
-    from slicefem.io.volumes import contours_from_labels
-    from slicefem.volume import ImageVolume
-
     size = int(max(centre) + step * n_slices + r + 2)
     x, y = np.mgrid[0:size, 0:size] + 0.5
     vol = np.zeros((size, size, n_slices), np.uint8)
@@ -352,27 +356,16 @@ def _lattice_shift(r: float = 5.0, step: int = 3, n_slices: int = 4, pixel: floa
         vol[..., k] = np.abs(x - cx) + np.abs(y - cy) <= r
     # the voxel lattice as in a CT crop: where a rectangle rounds to a sliver depends on
     # the absolute voxel indices, so these are fixed
-    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
-                      np.array([305 * pixel, 155 * pixel, 0.0]), "label")
-    st = contours_from_labels(img, labels={"tooth": 1})
-    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices],
-                                    source="case:lattice_shift")
+    return _voxel_stack(vol, pixel, spacing, (305, 155), "lattice_shift")
 
 
 def _pixel_gap_cap(pixel: float = 0.9570312, spacing: float = 1.5, n_below: int = 2
                    ) -> ContourStack:
-    from slicefem.io.volumes import contours_from_labels
-    from slicefem.volume import ImageVolume
-
     vol = np.zeros((7, 6, n_below + 1), np.uint8)
     vol[2, 3, :n_below] = 1          # a lone voxel: a diamond
     vol[4, 2:4, :n_below] = 1        # two voxels across: a hexagon
     vol[3:5, 3, n_below] = 1         # the cap: over the gap and half the hexagon
-    img = ImageVolume(vol, np.array([pixel, pixel, spacing]),
-                      np.array([153 * pixel, 71 * pixel, 0.0]), "label")
-    st = contours_from_labels(img, labels={"tooth": 1})
-    return ContourStack.from_arrays(st.z, [s_.loops for s_ in st.slices],
-                                    source="case:pixel_gap_cap")
+    return _voxel_stack(vol, pixel, spacing, (153, 71), "pixel_gap_cap")
 
 
 def _fine_contours(n_points: int = 2000, n_slices: int = 3, spacing: float = 0.3
