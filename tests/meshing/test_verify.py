@@ -580,14 +580,19 @@ def test_union_find_components_equal_scipy(rng):
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from slicefem.meshing.verify import _n_components
+    from slicefem.meshing._graph import components, roots
 
     n = 2000
     a, b = rng.integers(0, n, 1500), rng.integers(0, n, 1500)
     g = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
     _, ref = connected_components(g, directed=False)
-    np.testing.assert_array_equal(_n_components(n, a, b), ref)
-    assert len(_n_components(0, a[:0], b[:0])) == 0
+    lab = components(n, a, b)
+    np.testing.assert_array_equal(lab, ref)
+    assert len(components(0, a[:0], b[:0])) == 0
+    # a node is a root when it is its component's smallest node
+    first = np.full(lab.max() + 1, n)
+    np.minimum.at(first, lab, np.arange(n))
+    np.testing.assert_array_equal(roots(lab), first[lab] == np.arange(n))
 
 
 @pytest.mark.parametrize("size", [1, 2, 7, 10_000, 10_001])

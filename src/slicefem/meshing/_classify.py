@@ -16,7 +16,7 @@ import shapely
 from numpy.typing import NDArray
 
 from slicefem.contours import Slice
-from slicefem.meshing.verify import _n_components
+from slicefem.meshing._graph import components
 
 __all__ = ["EXTERNAL", "CONTOUR", "INTERNAL", "SliceClasses", "classify_slice", "edge_keys"]
 
@@ -150,7 +150,7 @@ def classify_slice(
     inner = count == 2
     # -- fills: components of triangles across non-contour edges
     link = inner & ~is_contour
-    comp = _n_components(T, t0[link], t1[link])
+    comp = components(T, t0[link], t1[link])
     n_comp = int(comp.max()) + 1 if T else 0
     fill_comp = np.full(n_comp, -1, dtype=np.int64)
     rk = tri_keys(ref_tri, n)
@@ -204,7 +204,7 @@ def classify_slice(
         vert_cls[j - 1] = np.where(vmin >= j, INTERNAL, np.where(vmax >= j, CONTOUR, EXTERNAL))
         # blobs: components of U_j triangles across edges with U_j on both sides
         link = inner & sa & sb
-        tcomp = _n_components(T, t0[link], t1[link])
+        tcomp = components(T, t0[link], t1[link])
         solid_t = np.flatnonzero(st)
         labels, blob_t = np.unique(tcomp[solid_t], return_inverse=True)
         vert_blob[j - 1, tri[solid_t].ravel()] = np.repeat(blob_t, 3)

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slicefem.meshing._classify import CONTOUR
+from slicefem.meshing._graph import components, roots
 
 __all__ = ["Rings", "repair_rings"]
 
@@ -239,34 +240,6 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
     return stats
 
 
-@numba.njit(cache=True)
-def _union_find(n, a, b, sel):  # noqa: ANN001, ANN202
-    """Component labels (smallest member id) of ``n`` nodes linked by ``a[i]-b[i]``
-    where both ends are selected."""
-    parent = np.arange(n)
-    for i in range(len(a)):
-        x, y = a[i], b[i]
-        if not (sel[x] and sel[y]):
-            continue
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        while parent[y] != y:
-            parent[y] = parent[parent[y]]
-            y = parent[y]
-        if x != y:
-            if x < y:
-                parent[y] = x
-            else:
-                parent[x] = y
-    for i in range(n):
-        r = i
-        while parent[r] != r:
-            r = parent[r]
-        parent[i] = r
-    return parent
-
-
 def _face_keys(v: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     """Keys of the 4 faces of each tet ``(m, 4)``: face ``f`` omits slot ``f``
     (``3 n**3 < 2**63``)."""
@@ -318,9 +291,12 @@ class VertexStars:
         self.n = n
 
     def components(self, sel: NDArray[np.bool_]) -> NDArray[np.int64]:
-        """Component of every incidence (meaningful where ``sel``) within the subset
-        (union-find over the links with both ends selected, numba)."""
-        return _union_find(len(self.p), self.a, self.b, np.ascontiguousarray(sel, np.bool_))
+        """Component of every incidence (meaningful where ``sel``) within the subset: the
+        links with both ends selected, labels in the order of each component's smallest
+        member (:func:`slicefem.meshing._graph.components`)."""
+        sel = np.asarray(sel, bool)
+        keep = sel[self.a] & sel[self.b]
+        return components(len(self.p), self.a[keep], self.b[keep])
 
     def split_vertices(self, sel: NDArray[np.bool_]
                        ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
@@ -331,10 +307,10 @@ class VertexStars:
         """
         comp = self.components(sel)
         idx = np.flatnonzero(sel)
-        # links join incidences of one vertex only, and a component's label is its
-        # smallest member: count the roots per vertex
-        roots = idx[comp[idx] == idx]
-        return comp, idx, np.flatnonzero(np.bincount(self.vert[roots], minlength=self.n) > 1)
+        # links join incidences of one vertex only: count the components' smallest members
+        # per vertex
+        first = idx[roots(comp)[idx]]
+        return comp, idx, np.flatnonzero(np.bincount(self.vert[first], minlength=self.n) > 1)
 
 
 def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],

@@ -61,7 +61,7 @@ from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._subdivide import cross_edges, pieces, pieces3
 from slicefem.meshing.resample import resampled
-from slicefem.meshing.verify import _n_components
+from slicefem.meshing._graph import components
 
 __all__ = ["Reconstruction", "reconstruct"]
 
@@ -183,7 +183,7 @@ def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses, j: int)
     n = nb_a + nb_b
     if n == 0:
         return np.full(CA.n + CB.n, -1, np.int64)
-    comp = _n_components(n, np.array(rows, np.int64), np.array(cols, np.int64))
+    comp = components(n, np.array(rows, np.int64), np.array(cols, np.int64))
     blob = np.r_[CA.vert_blob[j], np.where(CB.vert_blob[j] >= 0, CB.vert_blob[j] + nb_a, -1)]
     return np.where(blob >= 0, comp[np.maximum(blob, 0)], -1).astype(np.int64)
 

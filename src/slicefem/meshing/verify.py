@@ -57,6 +57,7 @@ from numpy.typing import NDArray
 from slicefem._errors import InvalidMeshError, VerificationError
 from slicefem.contours import ContourStack
 from slicefem.mesh import TET_FACES, TetMesh
+from slicefem.meshing._graph import components
 
 __all__ = [
     "PropertyResult",
@@ -369,43 +370,6 @@ def _groups_nb(sc, order):  # noqa: ANN001, ANN202
         counts[g] += 1
         inv[order[i]] = g
     return vals, inv, counts, starts
-
-
-@numba.njit(cache=True, nogil=True)
-def _components_nb(n, a, b, shift, like):  # noqa: ANN001, ANN202
-    """Connected components (union-find) of ``n`` nodes linked by ``a[i] >> shift`` –
-    ``b[i] >> shift``, numbered 0, 1, … in the order of their smallest node (as scipy's
-    ``connected_components``); one array of ``like``'s dtype, labelled in place."""
-    parent = np.empty(n, like.dtype)
-    for i in range(n):
-        parent[i] = i
-    for i in range(len(a)):
-        x, y = a[i] >> shift, b[i] >> shift
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        while parent[y] != y:
-            parent[y] = parent[parent[y]]
-            y = parent[y]
-        if x < y:
-            parent[y] = x
-        elif y < x:
-            parent[x] = y
-    # roots are the smallest members (parent[i] <= i): in increasing order, each node's
-    # parent already points at its root
-    for i in range(n):
-        parent[i] = parent[parent[i]]
-    # then the label of each root, in increasing order, in place: a node's entry still
-    # holds its root (smaller, so already relabelled) when its turn comes
-    k = 0
-    for i in range(n):
-        r = parent[i]
-        if r == i:
-            parent[i] = k
-            k += 1
-        else:
-            parent[i] = parent[r]
-    return parent
 
 
 @numba.njit(cache=True, nogil=True)
@@ -754,14 +718,6 @@ def _row_codes(rows: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDAr
         return (inv, cnt) if k == 3 else _row_codes(np.c_[inv, rows[:, 3:]], max(n, len(rows)))
     _, inv, cnt, _, _ = _uniq(code)
     return inv, cnt
-
-
-def _n_components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64], shift: int = 0
-                  ) -> NDArray[np.int64]:
-    """Connected-component label of each node of the graph with links ``a[i]–b[i]`` (node
-    ids ``a >> shift``: ``shift=2`` links the tets of face slots ``4 t + f``)."""
-    return _components_nb(int(n_nodes), np.ascontiguousarray(a), np.ascontiguousarray(b),
-                          int(shift), np.empty(0, _slot_dtype(n_nodes)))
 
 
 def _groups_per_key(key: NDArray[np.int64], label: NDArray[np.int64], n_keys: int
@@ -1788,7 +1744,7 @@ def _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,  # 
             # face-edge slot c joins corners c and c+1; match the same vertex in the other face
             cu2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + c2, 3 * f2 + d2)
             cw2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + d2, 3 * f2 + c2)
-            lab_u = _n_components(3 * nF, np.r_[3 * f1 + c1, 3 * f1 + d1], np.r_[cu2, cw2])
+            lab_u = components(3 * nF, np.r_[3 * f1 + c1, 3 * f1 + d1], np.r_[cu2, cw2])
             n_umb = _groups_per_key(svk, lab_u, nvk)
         else:
             n_umb = np.zeros(nvk, np.int64)
@@ -1836,7 +1792,7 @@ def _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,  # 
 def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre,  # noqa: ANN001, ANN202
                     exp_comp, exp_genus):  # noqa: ANN001
     m = len(tets)
-    comp = _n_components(m, sa, sb, shift=2)
+    comp = components(m, sa, sb, shift=2)
     n_comp = int(comp.max(initial=-1)) + 1
     # surface shells: faces connected through shared surface edges
     gs = surf["sedge"]
@@ -1849,7 +1805,7 @@ def _check_topology(pts, tets, vol, sa, sb, bfaces, bowner, surf, centre,  # noq
         ek = gs.ravel() * max(n_comp, 1) + np.repeat(comp[bowner], 3)
         o = np.argsort(ek)
         same = ek[o][1:] == ek[o][:-1]
-        shell = _n_components(F, o[:-1][same] // 3, o[1:][same] // 3)
+        shell = components(F, o[:-1][same] // 3, o[1:][same] // 3)
         n_sh = int(shell.max()) + 1
         V = _groups_per_key(shell[np.repeat(np.arange(F), 3)], bfaces.ravel(), n_sh)
         E = _groups_per_key(shell[np.repeat(np.arange(F), 3)], gs.ravel(), n_sh)
