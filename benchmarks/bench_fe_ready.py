@@ -159,34 +159,6 @@ def ftetwild_on_surface(verts, faces, edge: float):
 
 
 # ----------------------------------------------------------------------------- measures
-def surface_sections(surface, z: float):
-    """Segments of a mesh's boundary surface (``mesh.surface()``) cut by the plane at
-    height z, (k, 2, 2)."""
-    tri = surface.points[surface.faces]
-    d = tri[:, :, 2] - z
-    cross = (d.min(axis=1) < 0) & (d.max(axis=1) > 0)
-    tri, d = tri[cross], d[cross]
-    segs = []
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        m = (d[:, i] < 0) != (d[:, j] < 0)
-        t = d[:, i] / np.where(m, d[:, i] - d[:, j], 1.0)
-        segs.append(np.where(m[:, None], tri[:, i, :2] + t[:, None] * (tri[:, j, :2] - tri[:, i, :2]), np.nan))
-    pts = np.stack(segs, axis=1)  # (k, 3, 2) with one NaN row
-    ok = ~np.isnan(pts[:, :, 0])
-    out = np.array([pts[k][ok[k]][:2] for k in range(len(pts)) if ok[k].sum() >= 2])
-    return out.reshape(-1, 2, 2)
-
-
-def _dense(segs, step):
-    if len(segs) == 0:
-        return np.zeros((0, 2))
-    a, b = segs[:, 0], segs[:, 1]
-    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(int))
-    t = np.concatenate([np.arange(k) / k for k in n])
-    rep = np.repeat(np.arange(len(segs)), n)
-    return a[rep] + t[:, None] * (b - a)[rep]
-
-
 def _analytic_regions(phantom, labels, z):
     """The union of ``labels``' regions of the phantom's section at ``z`` (shapely)."""
     import shapely
@@ -221,13 +193,15 @@ def analytic_surface_points(phantom, labels, z0, z1, step):
     difference of the two sections, at mid-height), including the end caps."""
     import shapely
 
+    from slicefem.meshing.resample import _sampled
+
     hs = np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / step)) + 1))
     geoms = [_analytic_regions(phantom, labels, h) for h in hs]
     out = []
     for h, g in zip(hs, geoms):
         for ring in shapely.get_parts(shapely.get_parts(g.boundary)):
             c = shapely.get_coordinates(ring)
-            p = _dense(np.stack([c[:-1], c[1:]], axis=1), step)
+            p = _sampled(c[:-1], step)
             out.append(np.c_[p, np.full(len(p), h)])
     empty = shapely.Polygon()
     for i in range(len(hs) + 1):
