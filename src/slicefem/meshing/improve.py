@@ -253,13 +253,6 @@ def constraint_faces(mesh: TetMesh, planes: NDArray[np.float64] | None = None
     return uf.faces[keep], uf.t0[keep], uf.t1[keep]
 
 
-def _facet_point_mask(mesh: TetMesh, planes: NDArray[np.float64]) -> NDArray[np.bool_]:
-    f, _, _ = constraint_faces(mesh, planes)
-    on = np.zeros(mesh.n_points, bool)
-    on[f.ravel()] = True
-    return on
-
-
 # ---------------------------------------------------------------------------- geometry checks
 def _tri_point_dist2(p: NDArray[np.float64], tri: NDArray[np.float64]) -> NDArray[np.float64]:
     """Squared distance of points ``(n, 3)`` to their triangles ``(n, 3, 3)`` (Ericson)."""

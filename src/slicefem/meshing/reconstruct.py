@@ -23,7 +23,6 @@ The pipeline (``shared/reconstruction-spec.md``):
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,7 +31,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from slicefem._errors import InputError, MeshingError, SlicefemWarning, VerificationError
+from slicefem._errors import InputError, MeshingError, VerificationError
 from slicefem.contours import ContourStack
 from slicefem.mesh import TetMesh
 from slicefem.meshing._classify import (
@@ -866,7 +865,3 @@ def _run_verify(mesh: TetMesh, stack: ContourStack) -> Any:
     if not getattr(result, "passed", True):
         result.raise_if_failed()
     return result
-
-
-def _warn(msg: str) -> None:
-    warnings.warn(msg, SlicefemWarning, stacklevel=3)
