@@ -41,6 +41,7 @@ from slicefem.meshing._classify import (
     SliceClasses,
     classify_slice,
 )
+from slicefem.meshing._graph import components
 from slicefem.meshing._repair import (
     LOWER_EDGES,
     UPPER_EDGES,
@@ -60,7 +61,6 @@ from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._subdivide import cross_edges, pieces, pieces3
 from slicefem.meshing.resample import resampled
-from slicefem.meshing._graph import components
 
 __all__ = ["Reconstruction", "reconstruct"]
 
