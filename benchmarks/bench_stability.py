@@ -15,9 +15,11 @@ does an exception. Each worker first reconstructs and verifies the small ``y_spl
 case (imports, numba kernels) before it takes a stack. Workers run under an address-space
 cap of ``SLICEFEM_BENCH_MAX_GIB`` (default 4) GiB. Writes ``benchmarks/results/stability.md`` (or ``--out``): counts per
 group and a table of the failures (which stack, which properties), and prints it.
+``--quick`` (what ``slicefem bench`` runs by default): seeds 0-19 and
+``stability_quick.md``.
 
-Run ``.venv/bin/python benchmarks/bench_stability.py`` (the full sweep, ~1,200 random
-stacks) or ``--seeds 0 20 --no-cases`` for a quick look.
+Run ``.venv/bin/python benchmarks/bench_stability.py`` (the full sweep, 1,200 random
+stacks, a few minutes on 2 cores) or ``--seeds 0 20 --no-cases`` for a quick look.
 """
 
 from __future__ import annotations
@@ -211,15 +213,17 @@ def report(tasks: list[tuple], results: dict[int, dict], seeds: range, wall: flo
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", nargs=2, type=int, default=(0, 200), metavar=("A", "B"),
-                    help="random seeds A..B-1 (default 0 200)")
+    ap.add_argument("--seeds", nargs=2, type=int, default=None, metavar=("A", "B"),
+                    help="random seeds A..B-1 (default 0 200; with --quick 0 20)")
+    ap.add_argument("--quick", action="store_true", help="seeds 0-19 only (120 random stacks)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per stack")
     ap.add_argument("--no-cases", action="store_true", help="skip the CASES suite")
     ap.add_argument("--no-phantoms", action="store_true", help="skip the phantoms")
-    ap.add_argument("--out", help="markdown file (default benchmarks/results/stability.md)")
+    ap.add_argument("--out", help="results folder (default: benchmarks/results or "
+                                  "$SLICEFEM_BENCH_OUT)")
     args = ap.parse_args(argv)
-    seeds = range(*args.seeds)
+    seeds = range(*(args.seeds or ((0, 20) if args.quick else (0, 200))))
     tasks = jobs(seeds, not args.no_cases, not args.no_phantoms)
     results: dict[int, dict] = {}
 
@@ -239,8 +243,10 @@ def main(argv: list[str] | None = None) -> int:
         pool.close()
     text = report(tasks, results, seeds, time.perf_counter() - t0, args.workers, args.timeout)
     print(text)  # noqa: T201
-    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / "stability.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out_dir = Path(args.out or os.environ.get("SLICEFEM_BENCH_OUT") or ROOT / "benchmarks" /
+                   "results")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / f"stability{'_quick' if args.quick else ''}.md"
     from slicefem._atomic import atomic_path
 
     with atomic_path(out) as tmp:
