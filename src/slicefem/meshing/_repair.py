@@ -55,47 +55,19 @@ class Rings:
 
     def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], odd: NDArray[np.bool_],
                  table: dict | None = None):
-        par, ea, eb, ec, ed = ([np.empty(0, np.int64)] for _ in range(5))
-        for typ, slots in (CROSS if table is None else table).items():
-            i = np.flatnonzero(kind == typ)
-            for sa, sb, sc, sd in slots:
-                perm = np.broadcast_to(np.array([sa, sb, sc, sd]), (len(i), 4))
-                pos = _perm_parity(perm) ^ odd[i]  # True: (a, b, c, d) is negative
-                c = np.where(pos, v[i, sd], v[i, sc])
-                d = np.where(pos, v[i, sc], v[i, sd])
-                par.append(i)
-                ea.append(v[i, sa])
-                eb.append(v[i, sb])
-                ec.append(c)
-                ed.append(d)
-        self.parent = np.concatenate(par)
-        a, b = np.concatenate(ea), np.concatenate(eb)
-        c, d = np.concatenate(ec), np.concatenate(ed)
+        rows = [(typ, *slots, _perm_parity(np.array([slots]))[0])
+                for typ, ss in (CROSS if table is None else table).items() for slots in ss]
         n = int(v.max()) + 1 if v.size else 1
         if n**3 >= 2**63:
             raise ValueError(f"{n} vertices are too many for int64 ring keys")
         # successor: the incidence whose "from" face (e, c) is my "to" face (e, d); keys
         # (e, c) sorted once give the edges in key order too
-        edge = a * n + b
-        from_key = edge * n + c
-        to_key = edge * n + d
-        o = np.argsort(from_key)
-        fs = from_key[o]
-        es = fs // n
-        first = np.r_[True, es[1:] != es[:-1]] if len(es) else np.zeros(0, bool)
-        self.edge_keys = es[first]
-        self.edge = np.empty(len(o), np.int64)
-        self.edge[o] = np.cumsum(first) - 1
-        q = np.argsort(to_key)
-        j = np.minimum(np.searchsorted(fs, to_key[q]), max(len(o) - 1, 0))
-        hit_q = fs[j] == to_key[q] if len(o) else np.zeros(0, bool)
-        self.succ = np.full(len(o), -1, np.int64)
-        self.succ[q[hit_q]] = o[j[hit_q]]
-        hit = self.succ >= 0
-        self.closed = np.bincount(self.edge[~hit], minlength=len(self.edge_keys)) == 0
-        has_pred = np.zeros(len(self.parent), bool)
-        has_pred[self.succ[self.succ >= 0]] = True
-        self.has_pred = has_pred
+        self.parent, edge, from_key, to_key = _incidences_nb(
+            np.ascontiguousarray(kind, np.int64), np.ascontiguousarray(v, np.int64),
+            np.ascontiguousarray(odd, np.bool_), np.array(rows, np.int64).reshape(-1, 6), n)
+        (self.edge, self.edge_keys, self.succ, self.closed,
+         self.has_pred) = _ring_links_nb(edge, from_key, to_key, np.argsort(from_key),
+                                           np.argsort(to_key))
         self.n = n
 
     def runs(self, kept: NDArray[np.bool_]) -> NDArray[np.int64]:
@@ -126,6 +98,71 @@ def _run_ends(parent, succ, edge, n_edges, kept):  # noqa: ANN001, ANN202
             out[edge[i]] += 1
     return out
 
+
+@numba.njit(cache=True, nogil=True)
+def _incidences_nb(kind, v, odd, rows, n):  # noqa: ANN001, ANN202
+    """Incidences (parent, edge ``a n + b``, from key ``(a n + b) n + c``, to key) of
+    :class:`Rings`, per row ``(kind, sa, sb, sc, sd, parity of the slot permutation)``
+    of the table, in row order and parent order within a row."""
+    m = len(kind)
+    M = 0
+    for r in range(len(rows)):
+        for i in range(m):
+            M += kind[i] == rows[r, 0]
+    parent = np.empty(M, np.int64)
+    edge = np.empty(M, np.int64)
+    from_key = np.empty(M, np.int64)
+    to_key = np.empty(M, np.int64)
+    k = 0
+    for r in range(len(rows)):
+        typ, sa, sb, sc, sd, par = rows[r]
+        for i in range(m):
+            if kind[i] != typ:
+                continue
+            c, d = v[i, sc], v[i, sd]
+            if (par != 0) != odd[i]:  # (a, b, c, d) is negative
+                c, d = d, c
+            e = v[i, sa] * n + v[i, sb]
+            parent[k] = i
+            edge[k] = e
+            from_key[k] = e * n + c
+            to_key[k] = e * n + d
+            k += 1
+    return parent, edge, from_key, to_key
+
+
+@numba.njit(cache=True, nogil=True)
+def _ring_links_nb(edge, from_key, to_key, o, q):  # noqa: ANN001, ANN202
+    """Edges in key order (``o`` sorts ``from_key``, ``q`` sorts ``to_key``), each
+    incidence's edge index, its successor (the incidence whose from key is its to key;
+    -1 on an open fan), which edges close a ring and which incidences have a
+    predecessor."""
+    M = len(o)
+    edge_of = np.empty(M, np.int64)
+    n_edges = 0
+    for t in range(M):
+        if t == 0 or edge[o[t]] != edge[o[t - 1]]:
+            n_edges += 1
+        edge_of[o[t]] = n_edges - 1
+    edge_keys = np.empty(n_edges, np.int64)
+    for i in range(M):
+        edge_keys[edge_of[i]] = edge[i]
+    succ = np.full(M, -1, np.int64)
+    closed = np.ones(n_edges, np.bool_)
+    has_pred = np.zeros(M, np.bool_)
+    # both key lists in order: one merge pass
+    t = 0
+    for u in range(M):
+        i = q[u]
+        target = to_key[i]
+        while t < M and from_key[o[t]] < target:
+            t += 1
+        if t < M and from_key[o[t]] == target:
+            succ[i] = o[t]
+            has_pred[o[t]] = True
+        else:
+            closed[edge_of[i]] = False
+    return edge_of, edge_keys, succ, closed, has_pred
 
 def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[np.bool_],
          addable: NDArray[np.bool_]) -> tuple[list[int], list[int]]:
@@ -240,16 +277,60 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
     return stats
 
 
-def _face_keys(v: NDArray[np.int64], n: int) -> NDArray[np.int64]:
-    """Keys of the 4 faces of each tet ``(m, 4)``: face ``f`` omits slot ``f``
-    (``3 n**3 < 2**63``)."""
-    if 3 * n**3 >= 2**63:
-        raise ValueError(f"{n} vertices are too many for int64 face keys")
+class Faces:
+    """The faces of a set of tets ``(m, 4)``, face ``f`` of a tet omitting slot ``f``:
+    their keys and, per face slot ``4 t + f``, the slot of the other tet holding the
+    same face (-1 on the boundary of the set). One sort of the keys per slab, shared by
+    the vertex stars and the mid faces.
+
+    Attributes
+    ----------
+    key : (m, 4) int
+        ``(a n + b) n + c`` of the sorted face vertices (``3 n**3 < 2**63``).
+    order : (4 m,) int
+        Face slots in key order.
+    other : (4 m,) int
+        Slot of the same face in its other tet, or -1.
+    """
+
+    def __init__(self, v: NDArray[np.int64]):
+        n = int(v.max()) + 1 if v.size else 1
+        if 3 * n**3 >= 2**63:
+            raise ValueError(f"{n} vertices are too many for int64 face keys")
+        self.key = _face_keys_nb(np.ascontiguousarray(v, np.int64), n)
+        self.order = np.argsort(self.key.ravel())
+        self.other = _face_others_nb(self.key.ravel(), self.order)
+
+
+@numba.njit(cache=True, nogil=True)
+def _face_keys_nb(v, n):  # noqa: ANN001, ANN202
     out = np.empty((len(v), 4), np.int64)
-    for f in range(4):
-        s = np.sort(np.delete(v, f, axis=1), axis=1)
-        out[:, f] = (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+    s = np.empty(3, np.int64)
+    for t in range(len(v)):
+        for f in range(4):
+            k = 0
+            for c in range(4):
+                if c != f:
+                    x = v[t, c]
+                    j = k
+                    while j > 0 and s[j - 1] > x:
+                        s[j] = s[j - 1]
+                        j -= 1
+                    s[j] = x
+                    k += 1
+            out[t, f] = (s[0] * n + s[1]) * n + s[2]
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _face_others_nb(key, order):  # noqa: ANN001, ANN202
+    other = np.full(len(key), -1, np.int64)
+    for t in range(len(order) - 1):
+        x, y = order[t], order[t + 1]
+        if key[x] == key[y]:
+            other[x] = y
+            other[y] = x
+    return other
 
 
 class VertexStars:
@@ -261,33 +342,15 @@ class VertexStars:
     """
 
     def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], upper: bool,
-                 contour_any: NDArray[np.bool_], fk: NDArray[np.int64] | None = None):
+                 contour_any: NDArray[np.bool_], faces: Faces | None = None):
         n = int(v.max()) + 1 if v.size else 1
-        fk = _face_keys(v, n) if fk is None else fk
-        slots = np.arange(4)
-        in_layer = (slots[None, :] >= kind[:, None]) if upper else (slots[None, :] < kind[:, None])
-        p_idx, s_idx = np.nonzero(in_layer)
-        vert = v[p_idx, s_idx]
-        ok = contour_any[vert]
-        self.p, self.s, self.vert = p_idx[ok], s_idx[ok], vert[ok]
-        node = np.arange(len(self.p))
+        faces = Faces(v) if faces is None else faces
         # an incidence meets the three faces of its parent that contain its vertex; two
-        # incidences are linked when they share such a face and sit at the same one of
-        # its three vertices: one sort of (face key, position of the vertex in the face)
-        vp = v[self.p]
-        rank = (vp < self.vert[:, None]).sum(1)
-        rows, keys = [], []
-        for f in range(4):
-            sel = self.s != f
-            pos = rank[sel] - (vp[sel, f] < self.vert[sel])
-            rows.append(node[sel])
-            keys.append(fk[self.p[sel], f] * 3 + pos)
-        rows = np.concatenate(rows)
-        keys = np.concatenate(keys)
-        o = np.argsort(keys)
-        rs, ks = rows[o], keys[o]
-        same = ks[1:] == ks[:-1]
-        self.a, self.b = rs[:-1][same], rs[1:][same]
+        # incidences are linked when their parents share such a face (the vertex is in
+        # both, on the same slice, so in the same layer)
+        self.p, self.s, self.vert, self.a, self.b = _stars_nb(
+            np.ascontiguousarray(kind, np.int64), np.ascontiguousarray(v, np.int64),
+            bool(upper), np.ascontiguousarray(contour_any, np.bool_), faces.other)
         self.n = n
 
     def components(self, sel: NDArray[np.bool_]) -> NDArray[np.int64]:
@@ -311,6 +374,45 @@ class VertexStars:
         # per vertex
         first = idx[roots(comp)[idx]]
         return comp, idx, np.flatnonzero(np.bincount(self.vert[first], minlength=self.n) > 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _stars_nb(kind, v, upper, contour_any, other):  # noqa: ANN001, ANN202
+    """Incidences ``(p, s, vert)`` of :class:`VertexStars` (parent-major) and their links
+    ``a < b`` (parents across a face holding the vertex)."""
+    m = len(kind)
+    node = np.full((m, 4), -1, np.int64)
+    N = 0
+    for t in range(m):
+        for c in range(4):
+            if ((c >= kind[t]) == upper) and contour_any[v[t, c]]:
+                node[t, c] = N
+                N += 1
+    p = np.empty(N, np.int64)
+    s = np.empty(N, np.int64)
+    vert = np.empty(N, np.int64)
+    for t in range(m):
+        for c in range(4):
+            x = node[t, c]
+            if x >= 0:
+                p[x], s[x], vert[x] = t, c, v[t, c]
+    a = np.empty(3 * N, np.int64)
+    b = np.empty(3 * N, np.int64)
+    L = 0
+    for x in range(N):
+        t, c = p[x], s[x]
+        for f in range(4):
+            g = other[4 * t + f] if f != c else -1
+            if g < 0:
+                continue
+            u = g // 4
+            for c2 in range(4):
+                if v[u, c2] == vert[x]:
+                    y = node[u, c2]
+                    if y > x:
+                        a[L], b[L] = x, y
+                        L += 1
+    return p, s, vert, a[:L].copy(), b[:L].copy()
 
 
 def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
@@ -681,20 +783,31 @@ class MidFaces:
     """
 
     def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64],
-                 fk: NDArray[np.int64] | None = None):
-        m = len(v)
-        n = int(v.max()) + 1 if v.size else 1
-        fk = _face_keys(v, n) if fk is None else fk
-        slots = np.arange(4)
-        # face f omits slot f; it is mixed unless it omits the only vertex of a side
-        mixed = ~(((kind == 3)[:, None] & (slots == 3)) | ((kind == 1)[:, None] & (slots == 0)))
-        p, f = np.nonzero(mixed)
-        key = fk[p, f]
-        o = np.argsort(key, kind="stable")
-        ks, ps = key[o], p[o]
-        same = ks[1:] == ks[:-1]
-        t, u = ps[:-1][same], ps[1:][same]
-        self.quad = np.c_[t, m + t, m + u, u]
+                 faces: Faces | None = None):
+        faces = Faces(v) if faces is None else faces
+        self.quad = _mid_quads_nb(np.ascontiguousarray(kind, np.int64), faces.key.ravel(),
+                                  faces.order, faces.other)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mid_quads_nb(kind, key, order, other):  # noqa: ANN001, ANN202
+    """Rows ``(t, m + t, m + u, u)``, ``t < u``, of the mixed faces shared by two tets,
+    in key order. Face ``f`` omits slot ``f``; it is mixed unless it omits the only
+    vertex of a side."""
+    m = len(kind)
+    out = np.empty((len(order) // 2, 4), np.int64)
+    n = 0
+    for i in range(len(order) - 1):
+        x, y = order[i], order[i + 1]
+        if other[x] != y:  # each shared face once, at its first slot in key order
+            continue
+        t, f = x // 4, x % 4
+        if (kind[t] == 3 and f == 3) or (kind[t] == 1 and f == 0):
+            continue
+        tt, uu = min(x, y) // 4, max(x, y) // 4
+        out[n, 0], out[n, 1], out[n, 2], out[n, 3] = tt, m + tt, m + uu, uu
+        n += 1
+    return out[:n].copy()
 
 
 def repair_mid_faces(faces: MidFaces, level: NDArray[np.int64], own: NDArray[np.int8],

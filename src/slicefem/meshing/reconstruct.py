@@ -45,10 +45,10 @@ from slicefem.meshing._graph import components
 from slicefem.meshing._repair import (
     LOWER_EDGES,
     UPPER_EDGES,
+    Faces,
     MidFaces,
     Rings,
     VertexStars,
-    _face_keys,
     middle_layer,
     repair_mid_faces,
     repair_midpoints,
@@ -560,9 +560,9 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
     rings = Rings(kb, vb, ob)
     fans_l = Rings(kb, vb, ob, LOWER_EDGES)
     fans_u = Rings(kb, vb, ob, UPPER_EDGES)
-    fk = _face_keys(vb, int(vb.max()) + 1)   # shared by the vertex stars and mid faces
-    stars_l = VertexStars(kb, vb, False, contour.any(0), fk)
-    stars_u = VertexStars(kb, vb, True, contour.any(0), fk)
+    faces = Faces(vb)   # shared by the vertex stars and mid faces
+    stars_l = VertexStars(kb, vb, False, contour.any(0), faces)
+    stars_u = VertexStars(kb, vb, True, contour.any(0), faces)
 
     def anchors(r, both):  # noqa: ANN001, ANN202
         a, b = r.edge_keys // r.n, r.edge_keys % r.n
@@ -573,7 +573,7 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
         return contour[:, a] & contour[:, b]
 
     an_rl, an_ru = anchors(rings, "a"), anchors(rings, "b")
-    mids = MidFaces(kb, vb, fk)
+    mids = MidFaces(kb, vb, faces)
     own2 = np.concatenate([c1b, c2b], axis=1)
     blk2 = np.concatenate([bb, bb], axis=1)
     an_fl, an_fu = anchors(fans_l, "ab"), anchors(fans_u, "ab")
