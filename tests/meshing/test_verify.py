@@ -461,11 +461,15 @@ def _tet_geometry_arrays(pts, tets):
     return np.sign(det).astype(np.int64), det / 6.0, dih, solid
 
 
-def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
+def test_compiled_geometry_kernel_matches_the_array_version(cylinder, monkeypatch):
+    import sys
+
     from slicefem.meshing.verify import (
+        _EDGE_FACES,
         TET_EDGES,
         _dihedral_stats,
-        _edge_slots_nb,
+        _dihedrals_nb,
+        _edge_table_nb,
         _tet_geometry,
     )
 
@@ -474,28 +478,48 @@ def test_compiled_geometry_kernel_matches_the_array_version(cylinder):
     tets[3] = tets[3][[1, 0, 2, 3]]                           # one inverted tet
     region = np.where(np.arange(len(tets)) % 3 == 0, 2, 1)    # two regions, interleaved
     sign, vol, dih, solid = _tet_geometry_arrays(mesh.points, tets)
-    got = _tet_geometry(mesh.points, tets, region)
-    np.testing.assert_array_equal(got[0], np.flatnonzero(sign <= 0))
-    assert list(got[0]) == [3]
-    np.testing.assert_allclose(got[1], vol, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(got[3], dih.ravel(), rtol=1e-12, atol=1e-12)   # every edge
-    # the figures from the histogram and the recomputed median buckets are those of the
-    # array of all angles
-    assert got[2] == _dihedral_stats(got[3])
-    # solid angles summed per vertex, and per vertex and region (key vertex * 3 + region)
     n = mesh.n_points
-    for (tot, cnt), key, nk in ((got[4][0], tets, n),
-                                (got[4][1], tets * 3 + region[:, None], 3 * n)):
-        np.testing.assert_allclose(tot, np.bincount(key.ravel(), solid.ravel(), nk), atol=1e-11)
-        np.testing.assert_array_equal(cnt, np.bincount(key.ravel(), minlength=nk))
+    # the edges of every tet, and those with both ends candidates
+    code = np.sort(tets[:, TET_EDGES], axis=2) @ np.array([n, 1])          # (m, 6)
+    for cand in (np.ones(n, bool), np.arange(n) % 3 != 0):
+        start, other, eid = _edge_table_nb(tets, TET_EDGES, cand, n, np.empty(0, np.int32))
+        inside = cand[tets[:, TET_EDGES]].all(axis=2)
+        ref_codes, ref_eid = np.unique(code[inside], return_inverse=True)
+        np.testing.assert_array_equal(eid, ref_eid)                         # slot order
+        a = np.repeat(np.arange(n), np.diff(start))
+        np.testing.assert_array_equal(a * n + other, ref_codes)            # code order
+        got = _tet_geometry(mesh.points, tets, region, (cand, eid, len(other)))
+        np.testing.assert_array_equal(got[0], np.flatnonzero(sign <= 0))
+        assert list(got[0]) == [3]
+        np.testing.assert_allclose(got[1], vol, rtol=1e-12, atol=1e-12)
+        # dihedral angles summed per edge, and per edge and region (key edge * 3 + region)
+        w = dih[inside]
+        rk = (ref_eid * 3 + np.broadcast_to(region[:, None], inside.shape)[inside])
+        for (tot, cnt), key, nk in ((got[3][0], ref_eid, len(other)),
+                                    (got[3][1], rk, 3 * len(other))):
+            np.testing.assert_allclose(tot, np.bincount(key, w, nk), atol=1e-11)
+            np.testing.assert_array_equal(cnt, np.bincount(key, minlength=nk))
+        # solid angles summed per vertex, and per vertex and region (key vertex * 3 + region)
+        for (tot, cnt), key, nk in ((got[4][0], tets, n),
+                                    (got[4][1], tets * 3 + region[:, None], 3 * n)):
+            np.testing.assert_allclose(tot, np.bincount(key.ravel(), solid.ravel(), nk),
+                                       atol=1e-11)
+            np.testing.assert_array_equal(cnt, np.bincount(key.ravel(), minlength=nk))
+    # the figures from the bracket around the median are those of the array of all the
+    # kernel's angles, also when the sampled bracket misses the median or is one value
+    every = _dihedrals_nb(mesh.points, tets, _EDGE_FACES)
+    np.testing.assert_allclose(every, dih, rtol=1e-12, atol=1e-12)
+    ref = _dihedral_stats(every)
+    assert got[2] == ref
+    vmod = sys.modules["slicefem.meshing.verify"]
+    plain = []
+    monkeypatch.setattr(vmod, "_dihedrals_nb", lambda *a: plain.append(1) or every)
+    for sample, band in ((1, 0.0), (len(tets), 0.0), (7, 0.3), (len(tets), 0.5)):
+        monkeypatch.setattr(vmod, "_MEDIAN_SAMPLE", sample)
+        monkeypatch.setattr(vmod, "_MEDIAN_BAND", band)
+        assert _tet_geometry(mesh.points, tets, region)[2] == ref
+    assert 0 < len(plain) < 4          # the bracket missed at least once, not always
     assert len(_tet_geometry(mesh.points, tets, np.ones(len(tets), np.int64))[4]) == 1
-    # with candidate vertices: the angles at the edges with both ends candidates, in the
-    # slot order of the edge candidates
-    cand = np.arange(n) % 3 != 0
-    slots, _ = _edge_slots_nb(tets, TET_EDGES, cand, n)
-    part = _tet_geometry(mesh.points, tets, region, cand, len(slots))
-    np.testing.assert_array_equal(part[3], got[3][slots])
-    assert part[2] == got[2] and 0 < len(slots) < 6 * len(tets)
 
 
 def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder, monkeypatch):

@@ -57,7 +57,7 @@ from numpy.typing import NDArray
 from slicefem._errors import InvalidMeshError, VerificationError
 from slicefem.contours import ContourStack
 from slicefem.mesh import TET_FACES, TetMesh
-from slicefem.meshing._graph import components
+from slicefem.meshing._graph import components, roots
 
 __all__ = [
     "PropertyResult",
@@ -407,28 +407,6 @@ def _straddled_nb(z, tets, zs, atol):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _edge_slots_nb(tets, edges, cand, n):  # noqa: ANN001, ANN202
-    """Tet-edge slots ``6 t + e`` with both ends in ``cand``, and their codes
-    ``min * n + max``."""
-    m = tets.shape[0]
-    k = 0
-    for t in range(m):   # count first: no (6 m) temporaries
-        for e in range(6):
-            k += cand[tets[t, edges[e, 0]]] and cand[tets[t, edges[e, 1]]]
-    slots = np.empty(k, np.int64)
-    code = np.empty(k, np.int64)
-    k = 0
-    for t in range(m):
-        for e in range(6):
-            a, b = tets[t, edges[e, 0]], tets[t, edges[e, 1]]
-            if cand[a] and cand[b]:
-                slots[k] = 6 * t + e
-                code[k] = min(a, b) * n + max(a, b)
-                k += 1
-    return slots, code
-
-
-@numba.njit(cache=True, nogil=True)
 def _multi_label_nb(tets, label, n):  # noqa: ANN001, ANN202
     """Whether the tets at each vertex carry more than one ``label`` (one per tet)."""
     first = np.full(n, -1, np.int64)
@@ -665,16 +643,133 @@ def _differ_nb(sa, sb, label, shift):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _edge_sums_nb(key, mul, slots, label, w, nk):  # noqa: ANN001, ANN202
-    """Sum of ``w`` (one per slot) and count per key ``key * mul + label[slots // 6]``
-    (``label`` ignored when ``mul == 1``), in one pass."""
-    tot = np.zeros(nk)
-    cnt = np.zeros(nk, np.int64)
-    for i in range(len(key)):
-        k = key[i] * mul + (label[slots[i] // 6] if mul > 1 else 0)
-        tot[k] += w[i]
-        cnt[k] += 1
-    return tot, cnt
+def _edge_table_nb(tets, edges, cand, n, like):  # noqa: ANN001, ANN202
+    """The distinct tet edges with both ends in ``cand``, in the order of their codes
+    ``a n + b`` (``a < b``): ``start (n + 1)``, where the edges of smallest vertex ``a``
+    begin; ``other``, their vertex ``b``; and ``eid``, the edge of each tet-edge slot
+    ``6 t + e`` with both ends in ``cand``, in slot order (a counting sort on ``a``, then
+    each run sorted)."""
+    m = tets.shape[0]
+    start = np.zeros(n + 1, np.int64)
+    for t in range(m):
+        for e in range(6):
+            a, b = tets[t, edges[e, 0]], tets[t, edges[e, 1]]
+            if cand[a] and cand[b]:
+                start[min(a, b) + 1] += 1
+    for v in range(n):
+        start[v + 1] += start[v]
+    k = start[n]
+    pos = start[:-1].copy()
+    bb = np.empty(k, like.dtype)      # vertex b of each slot, by a
+    ii = np.empty(k, like.dtype)      # its rank among the slots
+    j = 0
+    for t in range(m):
+        for e in range(6):
+            a, b = tets[t, edges[e, 0]], tets[t, edges[e, 1]]
+            if cand[a] and cand[b]:
+                q = pos[min(a, b)]
+                bb[q] = max(a, b)
+                ii[q] = j
+                pos[min(a, b)] = q + 1
+                j += 1
+    eid = np.empty(k, like.dtype)
+    other = np.empty(k, like.dtype)
+    ne = 0
+    for v in range(n):
+        s, e = start[v], start[v + 1]
+        if e - s > 64:
+            o = np.argsort(bb[s:e])
+            bb[s:e] = bb[s:e][o]
+            ii[s:e] = ii[s:e][o]
+        else:  # insertion sort
+            for i in range(s + 1, e):
+                x, y = bb[i], ii[i]
+                q = i - 1
+                while q >= s and bb[q] > x:
+                    bb[q + 1], ii[q + 1] = bb[q], ii[q]
+                    q -= 1
+                bb[q + 1], ii[q + 1] = x, y
+        start[v] = ne                 # start[v + 1] is read before it is overwritten
+        for i in range(s, e):
+            if i == s or bb[i] != bb[i - 1]:
+                other[ne] = bb[i]
+                ne += 1
+            eid[ii[i]] = ne - 1
+    start[n] = ne
+    return start, other[:ne].copy(), eid
+
+
+@numba.njit(cache=True, nogil=True)
+def _face_edge_keys_nb(faces, fkey, rmul, start, other):  # noqa: ANN001, ANN202
+    """Key ``edge * rmul + fkey[f]`` of each face edge ``(c, c + 1)`` of ``faces (F, 3)``,
+    ``(3 F,)``; the edges from the table of :func:`_edge_table_nb` (-1 when absent)."""
+    out = np.empty(3 * faces.shape[0], np.int64)
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            u, v = faces[f, c], faces[f, (c + 1) % 3]
+            a, b = min(u, v), max(u, v)
+            lo, hi = start[a], start[a + 1]
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if other[mid] < b:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            out[3 * f + c] = (lo * rmul + fkey[f] if lo < start[a + 1] and other[lo] == b
+                              else -1)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _umbrella_links_nb(faces, sk, nk):  # noqa: ANN001, ANN202
+    """The face count of each edge key ``sk`` (``(nk,)``) and the links between the corner
+    nodes ``3 f + c`` of the two faces at every key in exactly 2 faces: the corners at the
+    same vertex are linked (face edge slot ``c`` joins corners ``c`` and ``c + 1``)."""
+    count = np.zeros(nk, np.int64)
+    for s in sk:
+        count[s] += 1
+    first = np.full(nk, -1, np.int64)
+    la = np.empty(len(sk), np.int64)
+    lb = np.empty(len(sk), np.int64)
+    q = 0
+    for s2 in range(len(sk)):
+        key = sk[s2]
+        if count[key] != 2:
+            continue
+        s1 = first[key]
+        if s1 < 0:
+            first[key] = s2
+            continue
+        f1, c1, f2, c2 = s1 // 3, s1 % 3, s2 // 3, s2 % 3
+        d1, d2 = (c1 + 1) % 3, (c2 + 1) % 3
+        same = faces[f2, c2] == faces[f1, c1]
+        la[q], lb[q] = 3 * f1 + c1, 3 * f2 + (c2 if same else d2)
+        la[q + 1], lb[q + 1] = 3 * f1 + d1, 3 * f2 + (d2 if same else c2)
+        q += 2
+    return count, la[:q], lb[:q]
+
+
+@numba.njit(cache=True, nogil=True)
+def _bad_keys_nb(cnt, nsurf, tot, full, one, tol, limit):  # noqa: ANN001, ANN202
+    """Keys present (``cnt > 0``) that are neither interior (``nsurf == 0`` and angle sum
+    ``tot`` within ``tol`` of ``full``) nor on the surface once (``nsurf == one`` and
+    ``tot < full - tol``): their number, the first ``limit`` of them, and the number of
+    present keys with ``nsurf`` neither 0 nor ``one`` (with ``one == 1``: above 1)."""
+    n_bad, n_odd, nf = 0, 0, 0
+    first = np.empty(limit, np.int64)
+    lim = full - tol
+    for k in range(len(cnt)):
+        if cnt[k] == 0:
+            continue
+        c = nsurf[k]
+        if not ((c == 0 and abs(tot[k] - full) <= tol) or (c == one and tot[k] < lim)):
+            if nf < limit:
+                first[nf] = k
+                nf += 1
+            n_bad += 1
+        if c != 0 and (c > 1 if one == 1 else c != one):
+            n_odd += 1
+    return n_bad, first[:nf], n_odd
 
 
 def _slot_dtype(n_slots: int) -> type:
@@ -801,28 +896,32 @@ def _cos_dihedral_nb(n, ef, k):  # noqa: ANN001, ANN202
 
 @numba.njit(cache=True, nogil=True)
 def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound,  # noqa: ANN001, ANN202
-                        edges, cand, n_cand):  # noqa: ANN001
+                        edges, cand, eid, n_edges, med_lo, med_hi, cap):  # noqa: ANN001
     """Per tet: float orientation det; the tets whose det is within ``cbound`` times
-    Shewchuk's permanent of 0 (sign uncertain); the dihedral angles at the local edges
-    whose ends are both ``cand`` (``n_cand`` of them, in slot order ``6 t + e``); the
-    histogram of all dihedral angles (:data:`_HIST_SHIFT`), their min and max and the
-    number that are not non-negative numbers; the sums and counts of the 4 solid angles
-    per vertex and, when ``rmul > 1``, per key ``vertex * rmul + region``. One fused loop,
-    no (m, 6) array."""
+    Shewchuk's permanent of 0 (sign uncertain); the min and max of all dihedral angles and
+    the number that are not numbers; how many angles lie below ``med_lo``, equal
+    ``med_lo``, equal ``med_hi``, and (at most ``cap`` of) those strictly between (for the
+    median); the sums and counts of the dihedral angles at the tet edges whose ends are
+    both ``cand`` per edge ``eid`` (one per such slot ``6 t + e``, in slot order) and, when
+    ``rmul > 1``, per key ``edge * rmul + region``; and those of the 4 solid angles per
+    vertex and per key ``vertex * rmul + region``. One fused loop, no (m, 6) array."""
     m = tets.shape[0]
     det = np.empty(m)
     unsure = np.empty(16, np.int64)
     n_unsure = 0
-    wcand = np.empty(n_cand)
-    hist = np.zeros((np.int64(1) << (63 - _HIST_SHIFT)) + 1, np.int64)
     lo, hi, n_odd = np.inf, -np.inf, 0
-    buf = np.empty(1)
-    bits = buf.view(np.int64)
+    n_below, n_eq_lo, n_eq_hi, n_mid = 0, 0, 0, 0
+    mid = np.empty(cap)
     nv = len(pts)
+    rk = rmul if rmul > 1 else 0
     tot = np.zeros(nv)
     cnt = np.zeros(nv, np.int64)
-    rtot = np.zeros(nv * rmul if rmul > 1 else 0)
-    rcnt = np.zeros(nv * rmul if rmul > 1 else 0, np.int64)
+    rtot = np.zeros(nv * rk)
+    rcnt = np.zeros(nv * rk, np.int64)
+    etot = np.zeros(n_edges)
+    ecnt = np.zeros(n_edges, np.int64)
+    retot = np.zeros(n_edges * rk)
+    recnt = np.zeros(n_edges * rk, np.int64)
     n = np.empty((4, 3))
     dih = np.empty(6)
     j = 0
@@ -838,48 +937,56 @@ def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound,  # noqa: ANN001
             x = np.arccos(_cos_dihedral_nb(n, ef, k))
             dih[k] = x
             if x >= 0.0:
-                buf[0] = x
-                hist[bits[0] >> _HIST_SHIFT] += 1
                 lo = min(lo, x)
                 hi = max(hi, x)
+                if x < med_lo:
+                    n_below += 1
+                elif x == med_lo:
+                    n_eq_lo += 1
+                elif x == med_hi:
+                    n_eq_hi += 1
+                elif x < med_hi:
+                    if n_mid < cap:
+                        mid[n_mid] = x
+                    n_mid += 1
             else:  # NaN
                 n_odd += 1
             if cand[tets[t, edges[k, 0]]] and cand[tets[t, edges[k, 1]]]:
-                wcand[j] = x
+                e = eid[j]
                 j += 1
+                etot[e] += x
+                ecnt[e] += 1
+                if rk:
+                    e = e * rk + region[t]
+                    retot[e] += x
+                    recnt[e] += 1
         for v in range(4):
             sv = dih[ve[v, 0]] + dih[ve[v, 1]] + dih[ve[v, 2]] - np.pi
             key = tets[t, v]
             tot[key] += sv
             cnt[key] += 1
-            if rmul > 1:
-                key = key * rmul + region[t]
+            if rk:
+                key = key * rk + region[t]
                 rtot[key] += sv
                 rcnt[key] += 1
-    return (det, unsure[:n_unsure].copy(), wcand, hist, lo, hi, n_odd, tot, cnt, rtot, rcnt)
+    med = (n_below, n_eq_lo, n_eq_hi, n_mid, mid[:min(n_mid, cap)].copy())
+    return (det, unsure[:n_unsure].copy(), lo, hi, n_odd, med, tot, cnt, rtot, rcnt,
+            etot, ecnt, retot, recnt)
 
 
 @numba.njit(cache=True, nogil=True)
-def _dihedral_select_nb(pts, tets, ef, b0, b1, cs_lo, cs_hi, n_sel):  # noqa: ANN001, ANN202
-    """The dihedral angles in histogram buckets ``b0 ... b1`` (``n_sel`` of them), computed
-    as :func:`_geometry_kernel_nb` does; the arc cosine only where the cosine lies in
-    ``[cs_lo, cs_hi]`` (which contains every angle of those buckets)."""
-    sel = np.empty(n_sel)
-    buf = np.empty(1)
-    bits = buf.view(np.int64)
+def _dihedral_sample_nb(pts, tets, ef, stride):  # noqa: ANN001, ANN202
+    """The dihedral angles of every ``stride``-th tet, as :func:`_geometry_kernel_nb`
+    computes them."""
+    out = np.empty(6 * ((tets.shape[0] + stride - 1) // stride))
     n = np.empty((4, 3))
     j = 0
-    for t in range(tets.shape[0]):
+    for t in range(0, tets.shape[0], stride):
         _tet_frame_nb(pts, tets, t, n)
         for k in range(6):
-            cs = _cos_dihedral_nb(n, ef, k)
-            if cs_lo <= cs <= cs_hi:
-                x = np.arccos(cs)
-                buf[0] = x
-                if b0 <= (bits[0] >> _HIST_SHIFT) <= b1 and j < n_sel:
-                    sel[j] = x
-                    j += 1
-    return sel[:j]
+            out[j] = np.arccos(_cos_dihedral_nb(n, ef, k))
+            j += 1
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -894,13 +1001,24 @@ def _dihedrals_nb(pts, tets, ef):  # noqa: ANN001, ANN202
     return out
 
 
+#: Tets sampled (evenly spaced) to bracket the median dihedral angle before the main pass.
+_MEDIAN_SAMPLE = 16384
+#: Half-width, in rank fraction, of that bracket.
+_MEDIAN_BAND = 0.02
+
+
 def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: ANN201
-                  region: NDArray[np.int64] | None = None, cand: NDArray[np.bool_] | None = None,
-                  n_cand: int | None = None, max_exact: int = 20000):
+                  region: NDArray[np.int64] | None = None,
+                  table: tuple[NDArray[np.bool_], NDArray[np.integer], int] | None = None,
+                  max_exact: int = 20000):
     """Tets of non-positive orientation (exact sign where the float sign is uncertain),
-    volume, dihedral angle figures, the dihedral angles (radians) at the tet edges with both
-    ends in ``cand`` and the solid angles (steradians) of the tets' corners summed per
-    vertex and, with ``region`` of several ids, per vertex and region.
+    volume, dihedral angle figures, the dihedral angles (radians) summed per edge of
+    ``table`` and the solid angles (steradians) of the tets' corners summed per vertex;
+    with ``region`` of several ids, also per edge and region and per vertex and region.
+
+    ``table`` is ``(cand, eid, n_edges)``: the tet edges with both ends ``cand`` are
+    summed per edge ``eid`` (one per such tet-edge slot ``6 t + e``, in slot order, see
+    :func:`_edge_table`); default no edges.
 
     Returns
     -------
@@ -909,53 +1027,74 @@ def _tet_geometry(pts: NDArray[np.float64], tets: NDArray[np.int64],  # noqa: AN
     volume : (m,) float
     dihedral : dict
         Min, median and max dihedral angle in degrees (:func:`_dihedral_stats` of all).
-    wcand : (n_cand,) float
-        Dihedral angles at the tet-edge slots ``6 t + e`` (local edge ``e`` of
-        ``TET_EDGES``) whose ends are both ``cand``, in slot order (all slots without
-        ``cand``).
-    vsums : list of (sum, count) pairs
-        Per vertex ``(n,)``; with several regions also per key
-        ``vertex * (max region + 1) + region``.
+    esums, vsums : list of (sum, count) pairs
+        Per edge ``(n_edges,)`` / per vertex ``(n,)``; with several regions also per key
+        ``edge * (max region + 1) + region`` / ``vertex * (max region + 1) + region``.
     """
     pts = np.ascontiguousarray(pts, np.float64)
     tets = np.ascontiguousarray(tets, np.int64)
     multi = region is not None and len(region) and int((np.bincount(region) > 0).sum()) > 1
     rmul = int(region.max()) + 1 if multi else 1
-    if cand is None:
-        cand, n_cand = np.ones(len(pts), bool), 6 * len(tets)
+    if table is None:
+        table = (np.zeros(len(pts), bool), np.zeros(0, np.int64), 0)
+    cand, eid, n_edges = table
+    m, k = len(tets), 6 * len(tets)
+    # bracket the median from a sample: the main pass keeps only the angles between
+    sample = _dihedral_sample_nb(pts, tets, _EDGE_FACES, max(1, m // _MEDIAN_SAMPLE))
+    sample = np.sort(sample[sample >= 0.0])
+    med_lo = med_hi = np.inf
+    cap = 0
+    if len(sample):
+        ns = len(sample)
+        med_lo = float(sample[max(int((0.5 - _MEDIAN_BAND) * ns), 0)])
+        med_hi = float(sample[min(math.ceil((0.5 + _MEDIAN_BAND) * ns), ns - 1)])
+        inside = int(np.count_nonzero((sample > med_lo) & (sample < med_hi)))
+        cap = 2 * (inside * k) // ns + 1024
     # Shewchuk's orient3d error bound (A), with a safety factor for the differences.
     eps = np.finfo(float).eps
-    det, unsure, wcand, hist, lo, hi, n_odd, tot, cnt, rtot, rcnt = _geometry_kernel_nb(
+    (det, unsure, lo, hi, n_odd, med, tot, cnt, rtot, rcnt, etot, ecnt, retot,
+     recnt) = _geometry_kernel_nb(
         pts, tets, _EDGE_FACES, _VERTEX_EDGES,
         np.ascontiguousarray(region if multi else np.zeros(len(tets), np.int64), np.int64),
-        rmul, float(8.0 * (7.0 + 56.0 * eps) * eps), TET_EDGES, cand, int(n_cand))
+        rmul, float(8.0 * (7.0 + 56.0 * eps) * eps), TET_EDGES, cand, eid, int(n_edges),
+        med_lo, med_hi, int(cap))
     vsums = [(tot, cnt)] + ([(rtot, rcnt)] if multi else [])
+    esums = [(etot, ecnt)] + ([(retot, recnt)] if multi else [])
     bad = ~(det > 0)       # a NaN det counts as non-positive
     for i in unsure[:max_exact]:
         bad[i] = _exact_orient(pts[tets[i]]) <= 0
     det /= 6.0
-    return np.flatnonzero(bad), det, _dihedral_figures(pts, tets, hist, lo, hi, n_odd), \
-        wcand, vsums
+    return np.flatnonzero(bad), det, _dihedral_figures(pts, tets, lo, hi, n_odd, med,
+                                                       med_lo, med_hi), esums, vsums
 
 
-def _dihedral_figures(pts, tets, hist, lo, hi, n_odd):  # noqa: ANN001, ANN202
-    """:func:`_dihedral_stats` of all dihedral angles of the mesh from their histogram: the
-    median's buckets recomputed, never an (m, 6) array (but for NaN angles)."""
+def _dihedral_figures(pts, tets, lo, hi, n_odd, med, med_lo, med_hi):  # noqa: ANN001, ANN202
+    """:func:`_dihedral_stats` of all dihedral angles of the mesh from the counts of
+    :func:`_geometry_kernel_nb` around the bracket ``[med_lo, med_hi]`` and the angles
+    strictly inside it; all angles ``(m, 6)`` only when the bracket missed the median or
+    an angle is NaN."""
     k = 6 * len(tets)
-    if k == 0 or n_odd:
+    n_below, n_eq_lo, n_eq_hi, n_mid, mid = med
+    if k == 0 or n_odd or n_mid > len(mid):
         return _dihedral_stats(_dihedrals_nb(pts, tets, _EDGE_FACES))
+    mid.sort()
+    runs = [(n_eq_lo, med_lo), (n_mid, None), (n_eq_hi if med_hi != med_lo else 0, med_hi)]
+
+    def rank(r: int) -> float | None:
+        r -= n_below
+        if r < 0:
+            return None
+        for size, value in runs:
+            if r < size:
+                return float(mid[r]) if value is None else value
+            r -= size
+        return None
+
     k0, k1 = (k // 2 - 1 if k % 2 == 0 else k // 2), k // 2
-    b0, b1, base, n_sel = _hist_buckets_nb(hist, k0, k1)
-    a_lo, a_hi = np.array([b0 << _HIST_SHIFT, (b1 + 1) << _HIST_SHIFT], np.int64).view(float)
-    # every angle of those buckets has its cosine in [cos a_hi, cos a_lo] (arccos is
-    # decreasing, within an ulp or so)
-    cs_lo = -np.inf if a_hi >= np.pi else float(np.cos(a_hi)) - 1e-12
-    cs_hi = float(np.cos(a_lo)) + 1e-12
-    sel = _dihedral_select_nb(pts, tets, _EDGE_FACES, b0, b1, cs_lo, cs_hi, n_sel)
-    if len(sel) != n_sel:  # pragma: no cover - the cosine filter missed one: the plain way
+    a, b = rank(k0), rank(k1)
+    if a is None or b is None:
         return _dihedral_stats(_dihedrals_nb(pts, tets, _EDGE_FACES))
-    sel.sort()
-    return _dihedral_degrees(lo, hi, sel[k0 - base], sel[k1 - base], k % 2 == 0)
+    return _dihedral_degrees(lo, hi, a, b, k % 2 == 0)
 
 
 def _dihedral_degrees(lo: float, hi: float, a: float, b: float, even: bool
@@ -1373,11 +1512,11 @@ def verify(
     # needs of them
     edges = _surface_edge_candidates(tets, region, sa, sb, bfaces, n, multi)
     if m:
-        bad, vol, dih_fig, edges["dihedral"], vsums = _tet_geometry(
-            pts, tets, region, edges["cand"], len(edges["slots"]))
+        bad, vol, dih_fig, esums, vsums = _tet_geometry(
+            pts, tets, region, (edges["cand"], edges.pop("eid"), len(edges["other"])))
     else:
         bad, vol, dih_fig = np.zeros(0, np.int64), np.zeros(0), _dihedral_stats(np.zeros(0))
-        edges["dihedral"] = np.zeros(0)
+        esums = [(np.zeros(len(edges["other"])), np.zeros(len(edges["other"]), np.int64))]
         vsums = [(np.zeros(n), np.zeros(n, np.int64))]
     fig = {"n_tets": m, "n_non_positive": len(bad), "n_duplicate_tets": len(dup_t),
            "min_volume": float(vol.min()) if m else None, **dih_fig}
@@ -1405,9 +1544,9 @@ def verify(
     t1 = time.perf_counter()
 
     # ---- edges and manifoldness
-    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,
-                                   centre, multi=multi)
-    del edges
+    p5, p6, surf = _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, esums,
+                                   vsums, centre, multi=multi)
+    del edges, esums, vsums
     props["P5"], props["P6"] = p5, p6
     times["P5 P6 manifold"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -1671,20 +1810,21 @@ def _surface_edge_candidates(tets, region, sa, sb, bfaces, n, multi):  # noqa: A
     """The tet edges that can lie on the surface or, with several regions (``multi``), on
     a region surface: those with both ends on a surface face or an interface face. Returns
     a dict: ``iface`` (which face pairs ``sa``, ``sb`` are interfaces), ``ifa``, ``ifb``
-    (their vertex rows from either side), ``cand`` (the vertices), ``slots`` (tet-edge slots
-    ``6 t + e``) and ``code`` (their edge codes ``min * n + max``)."""
+    (their vertex rows from either side), ``cand`` (the vertices) and the edge table of
+    :func:`_edge_table_nb`: ``start``, ``other``, ``eid``."""
     iface = _differ_nb(sa, sb, region, 2) if multi else np.zeros(len(sa), bool)
     ifa, ifb = _face_rows(tets, sa[iface]), _face_rows(tets, sb[iface])
     cand = np.zeros(n, bool)
     cand[bfaces.ravel()] = True
     cand[ifa.ravel()] = True
-    slots, code = _edge_slots_nb(tets, TET_EDGES, cand, n)
-    return {"iface": iface, "ifa": ifa, "ifb": ifb, "cand": cand, "slots": slots, "code": code}
+    start, other, eid = _edge_table_nb(tets, TET_EDGES, cand, n,
+                                       np.empty(0, _slot_dtype(max(n, 6 * len(tets)))))
+    return {"iface": iface, "ifa": ifa, "ifb": ifb, "cand": cand, "start": start,
+            "other": other, "eid": eid}
 
 
-def _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,  # noqa: ANN001, ANN202
-                    centre, *,
-                    multi):  # noqa: ANN001
+def _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, esums,  # noqa: ANN001, ANN202
+                    vsums, centre, *, multi):  # noqa: ANN001
     """P5 and P6 on the whole mesh and, with several regions, per region.
 
     Edges: the surface faces at an edge are 2 per fan of tets around it, and the dihedral
@@ -1693,72 +1833,52 @@ def _check_manifold(pts, tets, region, sa, sb, bfaces, bowner, edges, vsums,  # 
     Only edges between two surface vertices can be on the surface; other edges are covered
     by the vertex test. Vertices: the solid angles of the tets at an interior vertex sum to
     4π (one closed star); a surface vertex has exactly one umbrella (connected fan of
-    surface faces) and solid angle sum < 4π. ``vsums``: the (sum, count) of the tets' solid
-    angles per vertex and, with several regions, per key ``vertex * (max region + 1) +
-    region`` (from :func:`_tet_geometry`).
+    surface faces) and solid angle sum < 4π. ``esums``, ``vsums``: the (sum, count) of the
+    tets' dihedral angles per edge of ``edges`` and of their solid angles per vertex and,
+    with several regions, per key ``edge (vertex) * (max region + 1) + region`` (from
+    :func:`_tet_geometry`).
     """
     n = len(pts)
-    iface, ifa, ifb, slots = edges["iface"], edges["ifa"], edges["ifb"], edges["slots"]
-    evals, einv, _, _, _ = _uniq(edges.pop("code"))
-    wdih = edges["dihedral"]
-    sk_all = np.searchsorted(evals, _edge_codes(bfaces, n).ravel())
+    iface, ifa, ifb = edges["iface"], edges["ifa"], edges["ifb"]
+    start, other = edges["start"], edges["other"]
+    n_edges = len(other)
     two_pi, four_pi = 2.0 * np.pi, 4.0 * np.pi
     tol = 1e-6
 
     results = {}
+    sk_all = None
     for scope in (["all", "region"] if multi else ["all"]):
         if scope == "all":
             rmul = 1
-            sfaces, sowner = bfaces, bowner
-            sk = sk_all
-            svk = bfaces.ravel()
+            sfaces = bfaces
+            rs = np.zeros(len(bfaces), np.int64)
         else:
             rmul = int(region.max()) + 1
             # region surface: true surface faces plus both sides of every interface face
             sfaces = np.concatenate([bfaces, ifa, ifb])
-            sowner = np.concatenate([bowner, sa[iface] // 4, sb[iface] // 4])
-            rs = np.repeat(region[sowner], 3)
-            sk = np.r_[sk_all, np.searchsorted(evals, _edge_codes(sfaces[len(bfaces):],
-                                                                n).ravel())] * rmul + rs
-            svk = sfaces.ravel() * rmul + rs
-        nek, nvk = len(evals) * rmul, n * rmul
-        esum, ecnt = _edge_sums_nb(einv, rmul, slots, region, wdih, nek)
-        epresent = ecnt > 0
-        bcount = np.bincount(sk, minlength=nek)
-        bad_e = epresent & ~(((bcount == 0) & (np.abs(esum - two_pi) <= tol))
-                             | ((bcount == 2) & (esum < two_pi - tol)))
+            rs = region[np.concatenate([bowner, sa[iface] // 4, sb[iface] // 4])]
+        sfaces = np.ascontiguousarray(sfaces, np.int64)
+        sk = _face_edge_keys_nb(sfaces, np.ascontiguousarray(rs, np.int64), rmul, start, other)
+        if scope == "all":
+            sk_all = sk
+        esum, ecnt = esums[0 if scope == "all" else 1]
+        bcount, la, lb = _umbrella_links_nb(sfaces, sk, n_edges * rmul)
+        n_be, be, n_bfc = _bad_keys_nb(ecnt, bcount, esum, two_pi, 2, tol, _MAX_WHERE)
         vsum, vcnt = vsums[0 if scope == "all" else 1]
-        vpresent = vcnt > 0
-        # umbrellas: nodes (surface face, corner) 3 f + c; linked through shared surface edges
-        nF = len(sfaces)
-        if nF:
-            o = np.argsort(sk)
-            # link the two faces of each manifold surface edge (none across a singular edge)
-            sko = sk[o]
-            same = (sko[1:] == sko[:-1]) & (bcount[sko[1:]] == 2)
-            e1, e2 = o[:-1][same], o[1:][same]             # consecutive face-edge slots
-            f1, c1 = e1 // 3, e1 % 3
-            f2, c2 = e2 // 3, e2 % 3
-            d1, d2 = (c1 + 1) % 3, (c2 + 1) % 3
-            u1 = sfaces[f1, c1]
-            # face-edge slot c joins corners c and c+1; match the same vertex in the other face
-            cu2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + c2, 3 * f2 + d2)
-            cw2 = np.where(sfaces[f2, c2] == u1, 3 * f2 + d2, 3 * f2 + c2)
-            lab_u = components(3 * nF, np.r_[3 * f1 + c1, 3 * f1 + d1], np.r_[cu2, cw2])
-            n_umb = _groups_per_key(svk, lab_u, nvk)
-        else:
-            n_umb = np.zeros(nvk, np.int64)
-        bad_v = vpresent & ~(((n_umb == 0) & (np.abs(vsum - four_pi) <= tol))
-                             | ((n_umb == 1) & (vsum < four_pi - tol)))
-        be = np.flatnonzero(bad_e)
-        bv = np.flatnonzero(bad_v)
-        code = evals[be[:_MAX_WHERE] // rmul]
-        ew = 0.5 * (pts[code // n] + pts[code % n])
+        # umbrellas: nodes (surface face, corner) 3 f + c linked through the manifold
+        # surface edges; each lies at one vertex (and region), so the umbrellas there are
+        # the components' smallest nodes there
+        lab_u = components(3 * len(sfaces), la, lb)
+        svk = sfaces.ravel() * rmul + np.repeat(rs, 3)
+        n_umb = np.bincount(svk[roots(lab_u)], minlength=n * rmul)
+        n_bv, bv, n_multi = _bad_keys_nb(vcnt, n_umb, vsum, four_pi, 1, tol, _MAX_WHERE)
+        e = be // rmul
+        a = np.searchsorted(start, e, side="right") - 1
+        ew = 0.5 * (pts[a] + pts[other[e]])
         results[scope] = {
-            "n_edges": len(be), "n_edges_bad_face_count": int(
-                (epresent & (bcount != 0) & (bcount != 2)).sum()),
-            "n_vertices": len(bv), "n_vertices_multi_umbrella": int((n_umb > 1).sum()),
-            "edge_where": ew, "vert_where": pts[bv[:_MAX_WHERE] // rmul]}
+            "n_edges": n_be, "n_edges_bad_face_count": n_bfc,
+            "n_vertices": n_bv, "n_vertices_multi_umbrella": n_multi,
+            "edge_where": ew, "vert_where": pts[bv // rmul]}
     surf = {"bfaces": bfaces, "sedge": sk_all.reshape(-1, 3)}
     a = results["all"]
     r = results.get("region")
