@@ -1358,6 +1358,12 @@ def improve(
                     sm, fixed, planar=planar, rounds=max_steps))
                 if so is not None:
                     candidates.append((so, steps[-1]))
+            # Then flips and smoothing in rounds, from the last candidate.
+            optimise = importlib.import_module("slicefem.meshing._optimise").optimise
+            fl = attempt(name + "+flip", lambda last=candidates[-1][0]: optimise(
+                last, constraint_faces(last, planes)[0], fixed, planar=planar, rounds=max_steps))
+            if fl is not None:
+                candidates.append((fl, steps[-1]))
 
     if P is not None:
         maxvol = None

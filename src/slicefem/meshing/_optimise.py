@@ -1,0 +1,469 @@
+"""Flips aimed at the worst dihedral angles, combined with the vertex smoothing.
+
+Topological moves in the spirit of Klingner & Shewchuk ("Aggressive tetrahedral mesh
+improvement", 2007), on the tets whose smallest dihedral angle is below a threshold:
+
+- **edge removal**: the ring of ``m`` tets around an interior edge ``ab`` is replaced by
+  the ``2 (m - 2)`` tets joining ``a`` and ``b`` to a triangulation of the ring's
+  polygon, the best one found by a dynamic programme over the polygon (3-2 flips are the
+  case ``m = 3``, 4-4 flips ``m = 4``);
+- **2-3 face flips**: two tets sharing a face become three around the edge joining their
+  apexes.
+
+A move is applied only when the worst angle among the tets it touches gets strictly
+better, and every new tet is positive with ``6 V > 1e-10 L^3`` (``L`` its longest edge).
+The geometry is never touched: a move never removes a *kept* face (boundary, interface,
+slice-plane face; :func:`slicefem.meshing.improve.constraint_faces`). The tets a move
+replaces are joined through faces that are not kept, so they lie in one cell of one
+region, and its new faces lie inside them: the kept faces are the same set after.
+
+:func:`optimise` alternates these flips with the dihedral-driven smoothing
+(:func:`slicefem.meshing.improve.smooth_interior`, :func:`~slicefem.meshing.improve.optimise_worst`)
+until a round gains nothing.
+
+The hot loops are numba kernels (``cache=True``) on a tet adjacency (neighbour across the
+face opposite each vertex) updated in place, with a free list for the slots of removed tets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slicefem.mesh import TET_FACES, TetMesh
+from slicefem.meshing.improve import optimise_worst, smooth_interior
+from slicefem.meshing.quality import min_dihedral_arrays
+
+__all__ = ["flip", "optimise"]
+
+_MAX_RING = 12  # the largest edge ring tried (DP tables are sized for it)
+
+
+def _face_keys(tri: NDArray[np.int64], n_points: int) -> NDArray:
+    """One comparable key per face (vertex triples, in any order)."""
+    s = np.sort(tri, axis=1)
+    if n_points < 1 << 21:
+        return (s[:, 0] << 42) | (s[:, 1] << 21) | s[:, 2]
+    s = np.ascontiguousarray(s)
+    return s.view(np.dtype((np.void, 24))).ravel()
+
+
+def _adjacency(tets: NDArray[np.int64], n_points: int, kept: NDArray[np.int64]
+               ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Neighbour across the face opposite each vertex (``-1``: none) and whether that face
+    is kept (every face without a neighbour counts as kept)."""
+    keys = _face_keys(tets[:, TET_FACES].reshape(-1, 3), n_points)
+    order = np.argsort(keys, kind="stable")
+    ks = keys[order]
+    pair = np.flatnonzero(ks[1:] == ks[:-1])
+    nb = np.full(len(keys), -1, np.int64)
+    i, j = order[pair], order[pair + 1]
+    nb[i], nb[j] = j // 4, i // 4
+    keep = np.isin(keys, _face_keys(kept, n_points)) | (nb < 0)
+    return nb.reshape(-1, 4), keep.reshape(-1, 4)
+
+
+# ---------------------------------------------------------------------------- kernels
+def _orient6(P, a, b, c, d):  # noqa: ANN001, ANN202
+    """``6 V`` of the tet ``abcd`` (positive: ``det([b - a, c - a, d - a]) > 0``)."""
+    ux, uy, uz = P[b, 0] - P[a, 0], P[b, 1] - P[a, 1], P[b, 2] - P[a, 2]
+    vx, vy, vz = P[c, 0] - P[a, 0], P[c, 1] - P[a, 1], P[c, 2] - P[a, 2]
+    wx, wy, wz = P[d, 0] - P[a, 0], P[d, 1] - P[a, 1], P[d, 2] - P[a, 2]
+    return ux * (vy * wz - vz * wy) - uy * (vx * wz - vz * wx) + uz * (vx * wy - vy * wx)
+
+
+def _normal(P, p, q, r, o):  # noqa: ANN001, ANN202
+    """Unit normal of the face ``pqr`` pointing away from the vertex ``o``."""
+    ux, uy, uz = P[q, 0] - P[p, 0], P[q, 1] - P[p, 1], P[q, 2] - P[p, 2]
+    wx, wy, wz = P[r, 0] - P[p, 0], P[r, 1] - P[p, 1], P[r, 2] - P[p, 2]
+    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if nx * (P[o, 0] - P[p, 0]) + ny * (P[o, 1] - P[p, 1]) + nz * (P[o, 2] - P[p, 2]) > 0:
+        ln = -ln
+    return nx / ln, ny / ln, nz / ln
+
+
+def _quality(P, a, b, c, d):  # noqa: ANN001, ANN202
+    """Smallest dihedral angle (degrees) of ``abcd``; ``-1`` unless clearly positive
+    (``6 V > 1e-10 L^3``, ``L`` the longest edge)."""
+    l2 = 0.0
+    for u, v in ((a, b), (a, c), (a, d), (b, c), (b, d), (c, d)):
+        l2 = max(l2, (P[u, 0] - P[v, 0]) ** 2 + (P[u, 1] - P[v, 1]) ** 2 + (P[u, 2] - P[v, 2]) ** 2)
+    if not _orient6(P, a, b, c, d) > 1e-10 * l2 ** 1.5:
+        return -1.0
+    na, nb, nc, nd = (_normal(P, b, c, d, a), _normal(P, a, c, d, b), _normal(P, a, b, d, c),
+                      _normal(P, a, b, c, d))
+    cmax = -1.0
+    for f, g in ((na, nb), (na, nc), (na, nd), (nb, nc), (nb, nd), (nc, nd)):
+        cmax = max(cmax, -(f[0] * g[0] + f[1] * g[1] + f[2] * g[2]))
+    return np.degrees(np.arccos(min(1.0, cmax)))
+
+
+def _slot(T, i, v):  # noqa: ANN001, ANN202
+    """Index of vertex ``v`` in tet ``i`` (``-1``: not there)."""
+    for j in range(4):
+        if T[i, j] == v:
+            return j
+    return -1
+
+
+def _ring(T, N, K, t, a, b, ring, rtets):  # noqa: ANN001, ANN202
+    """The tets around edge ``ab`` of tet ``t`` and their other vertices, in order; ``0``
+    unless the ring closes within :data:`_MAX_RING` through faces that are not kept."""
+    c = d = -1
+    for j in range(4):
+        w = T[t, j]
+        if w != a and w != b:
+            if c < 0:
+                c = w
+            else:
+                d = w
+    if K[t, _slot(T, t, d)]:  # the face abc closes the ring
+        return 0
+    ring[0], ring[1], rtets[0] = c, d, t
+    m = 2
+    cur, prev, last = t, c, d
+    while True:
+        j = _slot(T, cur, prev)
+        if K[cur, j]:
+            return 0
+        nb = N[cur, j]
+        if nb < 0:
+            return 0
+        e = -1
+        for jj in range(4):
+            w = T[nb, jj]
+            if w != a and w != b and w != last:
+                e = w
+        if e == c:
+            rtets[m - 1] = nb
+            return m
+        if m >= _MAX_RING:
+            return 0
+        rtets[m - 1] = nb
+        ring[m] = e
+        m += 1
+        cur, prev, last = nb, last, e
+
+
+def _edge_removal(P, a, b, ring, m, Qt, S):  # noqa: ANN001, ANN202
+    """Best worst angle of the tets joining ``a`` and ``b`` to a triangulation of the ring
+    polygon (dynamic programme; ``S[i, j]`` the apex over the chord ``ij``)."""
+    for i in range(m - 1):
+        Qt[i, i + 1] = 1e9
+    for span in range(2, m):
+        for i in range(m - span):
+            j = i + span
+            best, arg = -2.0, -1
+            for k in range(i + 1, j):
+                q = min(Qt[i, k], Qt[k, j])
+                if q > best:
+                    q = min(q, _quality(P, a, ring[i], ring[k], ring[j]),
+                            _quality(P, b, ring[k], ring[i], ring[j]))
+                if q > best:
+                    best, arg = q, k
+            Qt[i, j], S[i, j] = best, arg
+    return Qt[0, m - 1]
+
+
+def _replace(P, T, N, K, R, Q, alive, stamp, free, state, old, n_old, new, n_new, region,  # noqa: ANN001, ANN202, PLR0913
+             of_v, of_nb, of_k, now):
+    """Replace the tets ``old[:n_old]`` (joined through faces that are not kept) by the
+    tets ``new[:n_new]`` that fill the same space; neighbours and kept flags follow; the
+    new tets and their neighbours are stamped ``now``."""
+    n_of = 0
+    for o in old[:n_old]:
+        for j in range(4):
+            nb = N[o, j]
+            inside = False
+            for o2 in old[:n_old]:
+                if nb == o2:
+                    inside = True
+            if inside:
+                continue
+            x, y, z = T[o, (j + 1) % 4], T[o, (j + 2) % 4], T[o, (j + 3) % 4]
+            of_v[n_of, 0], of_v[n_of, 1], of_v[n_of, 2] = min(x, y, z), max(x, y, z), x + y + z
+            of_nb[n_of], of_k[n_of] = nb, K[o, j]
+            n_of += 1
+    for o in old[:n_old]:
+        alive[o] = False
+        free[state[1]] = o
+        state[1] += 1
+    slots = np.empty(n_new, np.int64)
+    for s in range(n_new):
+        if state[1] > 0:
+            state[1] -= 1
+            i = free[state[1]]
+        else:
+            i = state[0]
+            state[0] += 1
+        slots[s] = i
+        for j in range(4):
+            T[i, j] = new[s, j]
+        R[i] = region
+        alive[i] = True
+        stamp[i] = now
+        Q[i] = _quality(P, new[s, 0], new[s, 1], new[s, 2], new[s, 3])
+    for s in range(n_new):
+        i = slots[s]
+        for j in range(4):
+            x, y, z = T[i, (j + 1) % 4], T[i, (j + 2) % 4], T[i, (j + 3) % 4]
+            lo, hi, sm = min(x, y, z), max(x, y, z), x + y + z
+            found = False
+            for f in range(n_of):
+                if of_v[f, 0] == lo and of_v[f, 1] == hi and of_v[f, 2] == sm:
+                    nb = of_nb[f]
+                    N[i, j], K[i, j] = nb, of_k[f]
+                    if nb >= 0:
+                        stamp[nb] = now
+                        for jj in range(4):
+                            w = T[nb, jj]
+                            if w != x and w != y and w != z:
+                                N[nb, jj] = i
+                    found = True
+                    break
+            if not found:
+                for s2 in range(n_new):
+                    i2 = slots[s2]
+                    if s2 != s and _slot(T, i2, x) >= 0 and _slot(T, i2, y) >= 0 and _slot(T, i2, z) >= 0:
+                        N[i, j], K[i, j] = i2, False
+                        found = True
+                        break
+            if not found:
+                return False
+    return True
+
+
+def _flip_kernel(P, T, N, K, R, Q, alive, stamp, free, state, below, max_passes):  # noqa: ANN001, ANN202
+    """Edge removals and 2-3 flips on the tets below ``below`` degrees, best move per tet,
+    until a pass applies none; after the first pass only the tets a move made or touched
+    (``stamp``) are looked at. ``state``: slots used, free slots, moves, status (1: out of
+    room, 2: inconsistent adjacency), passes done."""
+    ring = np.empty(_MAX_RING + 1, np.int64)
+    rtets = np.empty(_MAX_RING + 1, np.int64)
+    best_ring = np.empty(_MAX_RING + 1, np.int64)
+    best_rt = np.empty(_MAX_RING + 1, np.int64)
+    Qt = np.empty((_MAX_RING + 1, _MAX_RING + 1))
+    S = np.zeros((_MAX_RING + 1, _MAX_RING + 1), np.int64)
+    new = np.empty((2 * _MAX_RING, 4), np.int64)
+    old = np.empty(_MAX_RING + 1, np.int64)
+    of_v = np.empty((4 * _MAX_RING + 4, 3), np.int64)
+    of_nb = np.empty(4 * _MAX_RING + 4, np.int64)
+    of_k = np.empty(4 * _MAX_RING + 4, np.bool_)
+    stack = np.empty(2 * _MAX_RING, np.int64)
+    cap = T.shape[0]
+    while state[4] < max_passes:
+        now = state[4]
+        moved = 0
+        t = 0
+        while t < state[0]:
+            if not alive[t] or Q[t] >= below or stamp[t] < now - 1:
+                t += 1
+                continue
+            if state[0] + 2 * _MAX_RING > cap:
+                state[3] = 1
+                return
+            # The best move around this tet: edge removal on its 6 edges, 2-3 on its 4 faces.
+            best_q, kind, ea, eb, bm, fj = -1.0, 0, -1, -1, 0, -1
+            for i in range(4):
+                for j in range(i + 1, 4):
+                    a, b = T[t, i], T[t, j]
+                    m = _ring(T, N, K, t, a, b, ring, rtets)
+                    if m < 3:
+                        continue
+                    if _orient6(P, a, b, ring[0], ring[1]) < 0:
+                        a, b = b, a
+                    worst = 1e9
+                    for r in range(m):
+                        worst = min(worst, Q[rtets[r]])
+                    q = _edge_removal(P, a, b, ring, m, Qt, S)
+                    if q > worst + 1e-9 and q > best_q:
+                        best_q, kind, ea, eb, bm = q, 1, a, b, m
+                        best_ring[:m] = ring[:m]
+                        best_rt[:m] = rtets[:m]
+            for j in range(4):
+                nb = N[t, j]
+                if K[t, j] or nb < 0 or not alive[nb]:
+                    continue
+                d = T[t, j]
+                f0, f1, f2 = T[t, (j + 1) % 4], T[t, (j + 2) % 4], T[t, (j + 3) % 4]
+                if _orient6(P, f0, f1, f2, d) < 0:
+                    f1, f2 = f2, f1
+                e = -1
+                for jj in range(4):
+                    w = T[nb, jj]
+                    if w != f0 and w != f1 and w != f2:
+                        e = w
+                q = min(_quality(P, e, f1, f2, d), _quality(P, f0, e, f2, d), _quality(P, f0, f1, e, d))
+                worst = min(Q[t], Q[nb])
+                if q > worst + 1e-9 and q > best_q:
+                    best_q, kind, fj = q, 2, j
+            if kind == 0:
+                t += 1
+                continue
+            if kind == 1:
+                m = bm
+                _edge_removal(P, ea, eb, best_ring, m, Qt, S)
+                n_new = 0
+                top = 0
+                stack[0], stack[1] = 0, m - 1
+                top = 2
+                while top > 0:
+                    j2, i2 = stack[top - 1], stack[top - 2]
+                    top -= 2
+                    k = S[i2, j2]
+                    new[n_new, 0], new[n_new, 1], new[n_new, 2], new[n_new, 3] = \
+                        ea, best_ring[i2], best_ring[k], best_ring[j2]
+                    new[n_new + 1, 0], new[n_new + 1, 1], new[n_new + 1, 2], new[n_new + 1, 3] = \
+                        eb, best_ring[k], best_ring[i2], best_ring[j2]
+                    n_new += 2
+                    if k - i2 > 1:
+                        stack[top], stack[top + 1] = i2, k
+                        top += 2
+                    if j2 - k > 1:
+                        stack[top], stack[top + 1] = k, j2
+                        top += 2
+                old[:m] = best_rt[:m]
+                n_old = m
+            else:
+                j = fj
+                nb = N[t, j]
+                d = T[t, j]
+                f0, f1, f2 = T[t, (j + 1) % 4], T[t, (j + 2) % 4], T[t, (j + 3) % 4]
+                if _orient6(P, f0, f1, f2, d) < 0:
+                    f1, f2 = f2, f1
+                e = -1
+                for jj in range(4):
+                    w = T[nb, jj]
+                    if w != f0 and w != f1 and w != f2:
+                        e = w
+                new[0, 0], new[0, 1], new[0, 2], new[0, 3] = e, f1, f2, d
+                new[1, 0], new[1, 1], new[1, 2], new[1, 3] = f0, e, f2, d
+                new[2, 0], new[2, 1], new[2, 2], new[2, 3] = f0, f1, e, d
+                n_new = 3
+                old[0], old[1] = t, nb
+                n_old = 2
+            if not _replace(P, T, N, K, R, Q, alive, stamp, free, state, old, n_old, new, n_new, R[t],
+                            of_v, of_nb, of_k, now):
+                state[3] = 2
+                return
+            moved += 1
+            state[2] += 1
+            # ``t`` is dead now (or reused by a new tet): look at this slot again.
+        state[4] += 1
+        if moved == 0:
+            break
+
+
+_KERNELS: dict = {}
+
+
+def _kernel():
+    if not _KERNELS:
+        import numba
+
+        jit = numba.njit(cache=True, nogil=True)
+        g = globals()
+        for name in ("_orient6", "_normal", "_quality", "_slot", "_ring", "_edge_removal", "_replace",
+                     "_flip_kernel"):
+            g[name] = jit(g[name])
+        _KERNELS["flip"] = g["_flip_kernel"]
+    return _KERNELS["flip"]
+
+
+# ---------------------------------------------------------------------------- API
+def flip(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 40.0, passes: int = 8
+         ) -> tuple[TetMesh, int]:
+    """Edge removals and 2-3 flips that raise the worst dihedral angle locally.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Positive tets.
+    kept : (f, 3) int
+        Faces no move may remove (e.g. :func:`slicefem.meshing.improve.constraint_faces`);
+        faces without a neighbour are always kept.
+    below : float, default: 40
+        Only tets whose smallest dihedral angle (degrees) is below this start a move.
+    passes : int, default: 8
+        Sweeps over the poor tets (stops early when one applies no move).
+
+    Returns
+    -------
+    (TetMesh, int)
+        The mesh (same points, regions as before; no cell data) and the number of moves.
+    """
+    kernel = _kernel()
+    P = np.ascontiguousarray(mesh.points, np.float64)
+    nb, keep = _adjacency(mesh.tets, mesh.n_points, np.asarray(kept, np.int64).reshape(-1, 3))
+    n = mesh.n_tets
+    T, N, K, R = mesh.tets.copy(), nb, keep, np.asarray(mesh.region).copy()
+    Q = min_dihedral_arrays(P, T)[0]
+    alive = np.ones(n, bool)
+    stamp = np.full(n, -1, np.int64)
+    free = np.empty(0, np.int64)
+    state = np.array([n, 0, 0, 0, 0], np.int64)
+    while True:
+        cap = max(int(1.25 * state[0]) + 4 * _MAX_RING + 64, len(T))
+        grow = cap - len(T)
+        T = np.r_[T, np.zeros((grow, 4), np.int64)]
+        N = np.r_[N, np.full((grow, 4), -1, np.int64)]
+        K = np.r_[K, np.zeros((grow, 4), bool)]
+        R = np.r_[R, np.zeros(grow, R.dtype)]
+        Q = np.r_[Q, np.full(grow, np.inf)]
+        alive = np.r_[alive, np.zeros(grow, bool)]
+        stamp = np.r_[stamp, np.zeros(grow, np.int64)]
+        free = np.r_[free, np.zeros(grow + _MAX_RING, np.int64)]
+        state[3] = 0
+        kernel(P, T, N, K, R, Q, alive, stamp, free, state, float(below), int(passes))
+        if state[3] == 2:  # pragma: no cover - a bug, never a result
+            raise RuntimeError("flip: the tet adjacency became inconsistent")
+        if state[3] == 0:
+            break
+    live = alive[:state[0]]
+    out = TetMesh(mesh.points, T[:state[0]][live], R[:state[0]][live], mesh.region_names,
+                  mesh.point_data)
+    return out, int(state[2])
+
+
+def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
+             planar: NDArray[np.bool_] | None = None, rounds: int = 4, below: float = 40.0,
+             sweeps: int = 2) -> TetMesh:
+    """Flips and smoothing in rounds, until a round raises neither the worst dihedral
+    angle nor its 1st percentile.
+
+    Each round: :func:`flip`, then :func:`slicefem.meshing.improve.smooth_interior`
+    (target 30°) and :func:`~slicefem.meshing.improve.optimise_worst`. Neither step
+    lowers the worst angle; points move only where ``fixed`` is false (``planar``: in
+    their ``z`` plane).
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    kept : (f, 3) int
+        Faces no flip may remove.
+    fixed, planar : (n_points,) bool
+        As in :func:`~slicefem.meshing.improve.smooth_interior`.
+    rounds, below, sweeps : int, float, int
+        Rounds at most; the flip threshold (degrees); smoothing sweeps per round.
+
+    Returns
+    -------
+    TetMesh
+    """
+    def stats(m: TetMesh) -> tuple[float, float]:
+        d = min_dihedral_arrays(m.points, m.tets)[0]
+        return float(d.min()), float(np.percentile(d, 1))
+
+    cur, best = mesh, stats(mesh)
+    for _ in range(rounds):
+        m, moves = flip(cur, kept, below=below)
+        m = smooth_interior(m, fixed, sweeps=sweeps, planar=planar, target=30.0)
+        m = optimise_worst(m, fixed, planar=planar, rounds=sweeps)
+        s = stats(m)
+        if not (s[0] > best[0] + 1e-9 or (s[0] >= best[0] - 1e-9 and s[1] > best[1] + 1e-9)):
+            if s[0] >= best[0] - 1e-9 and moves:
+                cur = m
+            break
+        cur, best = m, s
+    return cur

@@ -1,0 +1,163 @@
+"""Flips and smoothing on the worst dihedral angles (meshing/_optimise.py)."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+from slicefem import phantoms
+from slicefem.cases import CASES
+from slicefem.mesh import TetMesh, check_mesh
+from slicefem.meshing._optimise import flip, optimise
+from slicefem.meshing.improve import constraint_faces, improve, kept_geometry, slice_planes
+from slicefem.meshing.quality import min_dihedral_arrays
+from slicefem.meshing.reconstruct import reconstruct
+from slicefem.meshing.verify import verify
+
+imp = importlib.import_module("slicefem.meshing.improve")
+
+
+def _face_set(mesh, planes):
+    return {tuple(f) for f in np.sort(constraint_faces(mesh, planes)[0], axis=1).tolist()}
+
+
+def _oriented(points, tets):
+    tets = np.asarray(tets, np.int64)
+    p = points[tets]
+    neg = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) < 0
+    tets[neg] = tets[neg][:, [0, 2, 1, 3]]
+    return tets
+
+
+def _bipyramid(h, m=3, sx=1.0):
+    """A ring of ``m`` points on an ellipse (semi-axes ``sx``, 1) and two apexes at
+    ``z = ±h``, meshed as the ``m`` tets around the apex edge."""
+    t = 2 * np.pi * np.arange(m) / m
+    pts = np.r_[np.c_[sx * np.cos(t), np.sin(t), np.zeros(m)], [[0, 0, h], [0, 0, -h]]]
+    tets = [[m, m + 1, i, (i + 1) % m] for i in range(m)]
+    return TetMesh(pts, _oriented(pts, tets), np.ones(m, np.int32), {1: "a"})
+
+
+def _boundary(mesh):
+    """The faces without a neighbour."""
+    f = np.sort(mesh.tets[:, imp.TET_FACES].reshape(-1, 3), axis=1)
+    u, c = np.unique(f, axis=0, return_counts=True)
+    return u[c == 1]
+
+
+@pytest.mark.parametrize(("m", "h", "sx"), [(3, 1.5, 1.0), (4, 2.5, 2.0), (6, 1.5, 3.0)])
+def test_edge_removal_replaces_the_ring_around_a_long_edge(m, h, sx):
+    # The edge between the apexes is long: the ring's tets are needles; joining the
+    # apexes to a triangulation of the ring polygon (m - 2 triangles) is better (3-2,
+    # 4-4 and a 6-8 move).
+    mesh = _bipyramid(h, m, sx)
+    before = min_dihedral_arrays(mesh.points, mesh.tets)[0].min()
+    out, moves = flip(mesh, _boundary(mesh))
+    after = min_dihedral_arrays(out.points, out.tets)[0]
+    assert moves >= 1 and out.n_tets == 2 * (m - 2)
+    assert after.min() > before + 5
+    assert not any({m, m + 1} <= set(t) for t in out.tets.tolist())  # the apex edge is gone
+    assert {tuple(f) for f in _boundary(out).tolist()} == {tuple(f) for f in _boundary(mesh).tolist()}
+    assert (out.volumes > 0).all()
+    assert out.volumes.sum() == pytest.approx(mesh.volumes.sum(), rel=1e-12)
+    check_mesh(out)
+
+
+def test_face_flip_two_to_three():
+    # Two flat tets on a big triangle (apexes close to it): the three tets around the
+    # apex edge are better; the reverse (3-2 from the tall ring) is what the test above does.
+    mesh = _bipyramid(0.15)
+    two = TetMesh(mesh.points, _oriented(mesh.points, [[0, 1, 2, 3], [0, 1, 2, 4]]),
+                  np.ones(2, np.int32), {1: "a"})
+    d2 = min_dihedral_arrays(two.points, two.tets)[0].min()
+    d3 = min_dihedral_arrays(mesh.points, mesh.tets)[0].min()
+    assert d3 > d2  # the configuration this flip should reach
+    out, moves = flip(two, _boundary(two))
+    assert moves == 1 and out.n_tets == 3
+    assert min_dihedral_arrays(out.points, out.tets)[0].min() == pytest.approx(d3)
+    # Kept: with the middle face kept, nothing may change.
+    kept = np.r_[_boundary(two), [[0, 1, 2]]]
+    same, moves = flip(two, kept)
+    assert moves == 0 and np.array_equal(same.tets, two.tets)
+
+
+def test_nothing_that_would_not_improve_is_done():
+    mesh = _bipyramid(1.5, 3)
+    out, _ = flip(mesh, _boundary(mesh))
+    again, moves = flip(out, _boundary(out))  # two good tets: the 2-3 back is worse
+    assert moves == 0 and np.array_equal(again.tets, out.tets)
+
+
+def _hand_mesh():
+    """The slice-exact two-region hand mesh of test_improve: prisms split into 3 tets."""
+    from test_improve import extruded
+
+    return extruded()
+
+
+@pytest.fixture(scope="module")
+def hand():
+    mesh, stack = _hand_mesh()
+    planes = slice_planes(mesh, stack)
+    return mesh, stack, planes
+
+
+def test_flips_on_a_two_region_mesh_keep_the_geometry(hand):
+    mesh, stack, planes = hand
+    kept = constraint_faces(mesh, planes)[0]
+    out, moves = flip(mesh, kept)
+    d0 = min_dihedral_arrays(mesh.points, mesh.tets)[0]
+    d1 = min_dihedral_arrays(out.points, out.tets)[0]
+    assert moves > 0
+    assert d1.min() > d0.min() and np.percentile(d1, 1) > np.percentile(d0, 1)
+    assert _face_set(out, planes) == _face_set(mesh, planes)
+    assert (out.volumes > 0).all()
+    v0, v1 = mesh.region_volumes(), out.region_volumes()
+    assert set(v0) == set(v1)
+    for k in v0:
+        assert v1[k] == pytest.approx(v0[k], rel=1e-12)
+    assert np.array_equal(out.points, mesh.points)
+    check_mesh(out)
+    assert kept_geometry(mesh, out, planes)["kept"]
+    assert verify(out, stack).passed
+
+
+def test_optimise_rounds_move_only_free_points_and_never_lower_the_worst_angle(hand):
+    mesh, stack, planes = hand
+    fixed, planar = imp._movable(mesh, mesh, planes)
+    kept = constraint_faces(mesh, planes)[0]
+    out = optimise(mesh, kept, fixed, planar=planar)
+    d0 = min_dihedral_arrays(mesh.points, mesh.tets)[0]
+    d1 = min_dihedral_arrays(out.points, out.tets)[0]
+    assert d1.min() > d0.min()
+    flipped, _ = flip(mesh, kept)
+    assert d1.min() >= min_dihedral_arrays(flipped.points, flipped.tets)[0].min() - 1e-9
+    assert np.array_equal(out.points[fixed], mesh.points[fixed])
+    assert np.array_equal(out.points[planar, 2], mesh.points[planar, 2])
+    assert _face_set(out, planes) == _face_set(mesh, planes)
+    assert (out.volumes > 0).all()
+    assert kept_geometry(mesh, out, planes)["kept"]
+    assert verify(out, stack).passed
+
+
+def _small_cylinder():
+    return phantoms.get("cylinder").stack(points_per_contour=24)
+
+
+@pytest.mark.parametrize("build", [lambda: CASES["y_split"].build(), lambda: CASES["annulus"].build(),
+                                   _small_cylinder], ids=["y_split", "annulus", "cylinder"])
+def test_improve_with_flips_passes_verify(build):
+    stack = build()
+    mesh = reconstruct(stack).mesh
+    out, rep = improve(mesh, stack)
+    names = [s["name"] for s in rep.steps]
+    assert any(n.endswith("+flip") for n in names)
+    flip_step = next(s for s in rep.steps if s["name"].endswith("+flip"))
+    place = next(s for s in rep.steps if s["name"].endswith("+place"))
+    # Flips and smoothing start from the placed candidate and never lower its worst angle.
+    assert flip_step["min_dihedral"] >= place["min_dihedral"] - 1e-9
+    assert rep.verification["passed"] and rep.geometry["kept"]
+    assert verify(out, stack).passed
+    assert (out.volumes > 0).all()
