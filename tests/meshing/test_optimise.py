@@ -143,7 +143,7 @@ def test_optimise_rounds_move_only_free_points_and_never_lower_the_worst_angle(h
 
 
 def _small_cylinder():
-    return phantoms.get("cylinder").stack(points_per_contour=24)
+    return phantoms.get("cylinder").stack(slice_spacing=1.25, points_per_contour=24)
 
 
 @pytest.mark.parametrize("build", [lambda: CASES["y_split"].build(), lambda: CASES["annulus"].build(),

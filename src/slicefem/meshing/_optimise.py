@@ -166,6 +166,23 @@ def _edge_removal(P, a, b, ring, m, Qt, S):  # noqa: ANN001, ANN202
     return Qt[0, m - 1]
 
 
+def _face_flip(P, T, t, j, nb, new):  # noqa: ANN001, ANN202
+    """The three tets of the 2-3 flip of the face of ``t`` opposite its vertex ``j``
+    (shared with ``nb``) into ``new[:3]``: around the edge joining the two apexes."""
+    d = T[t, j]
+    f0, f1, f2 = T[t, (j + 1) % 4], T[t, (j + 2) % 4], T[t, (j + 3) % 4]
+    if _orient6(P, f0, f1, f2, d) < 0:
+        f1, f2 = f2, f1
+    e = -1
+    for jj in range(4):
+        w = T[nb, jj]
+        if w != f0 and w != f1 and w != f2:
+            e = w
+    new[0, 0], new[0, 1], new[0, 2], new[0, 3] = e, f1, f2, d
+    new[1, 0], new[1, 1], new[1, 2], new[1, 3] = f0, e, f2, d
+    new[2, 0], new[2, 1], new[2, 2], new[2, 3] = f0, f1, e, d
+
+
 def _replace(P, T, N, K, R, Q, alive, stamp, free, state, old, n_old, new, n_new, region,  # noqa: ANN001, ANN202, PLR0913
              of_v, of_nb, of_k, now):
     """Replace the tets ``old[:n_old]`` (joined through faces that are not kept) by the
@@ -285,16 +302,10 @@ def _flip_kernel(P, T, N, K, R, Q, alive, stamp, free, state, below, max_passes)
                 nb = N[t, j]
                 if K[t, j] or nb < 0 or not alive[nb]:
                     continue
-                d = T[t, j]
-                f0, f1, f2 = T[t, (j + 1) % 4], T[t, (j + 2) % 4], T[t, (j + 3) % 4]
-                if _orient6(P, f0, f1, f2, d) < 0:
-                    f1, f2 = f2, f1
-                e = -1
-                for jj in range(4):
-                    w = T[nb, jj]
-                    if w != f0 and w != f1 and w != f2:
-                        e = w
-                q = min(_quality(P, e, f1, f2, d), _quality(P, f0, e, f2, d), _quality(P, f0, f1, e, d))
+                _face_flip(P, T, t, j, nb, new)
+                q = 1e9
+                for r in range(3):
+                    q = min(q, _quality(P, new[r, 0], new[r, 1], new[r, 2], new[r, 3]))
                 worst = min(Q[t], Q[nb])
                 if q > worst + 1e-9 and q > best_q:
                     best_q, kind, fj = q, 2, j
@@ -326,20 +337,8 @@ def _flip_kernel(P, T, N, K, R, Q, alive, stamp, free, state, below, max_passes)
                 old[:m] = best_rt[:m]
                 n_old = m
             else:
-                j = fj
-                nb = N[t, j]
-                d = T[t, j]
-                f0, f1, f2 = T[t, (j + 1) % 4], T[t, (j + 2) % 4], T[t, (j + 3) % 4]
-                if _orient6(P, f0, f1, f2, d) < 0:
-                    f1, f2 = f2, f1
-                e = -1
-                for jj in range(4):
-                    w = T[nb, jj]
-                    if w != f0 and w != f1 and w != f2:
-                        e = w
-                new[0, 0], new[0, 1], new[0, 2], new[0, 3] = e, f1, f2, d
-                new[1, 0], new[1, 1], new[1, 2], new[1, 3] = f0, e, f2, d
-                new[2, 0], new[2, 1], new[2, 2], new[2, 3] = f0, f1, e, d
+                nb = N[t, fj]
+                _face_flip(P, T, t, fj, nb, new)
                 n_new = 3
                 old[0], old[1] = t, nb
                 n_old = 2
@@ -364,7 +363,7 @@ def _kernel():
 
         jit = numba.njit(cache=True, nogil=True)
         g = globals()
-        for name in ("_orient6", "_normal", "_quality", "_slot", "_ring", "_edge_removal", "_replace",
+        for name in ("_orient6", "_normal", "_quality", "_slot", "_ring", "_edge_removal", "_face_flip", "_replace",
                      "_flip_kernel"):
             g[name] = jit(g[name])
         _KERNELS["flip"] = g["_flip_kernel"]
