@@ -18,7 +18,7 @@ def components(n_nodes: int, a: NDArray[np.int64], b: NDArray[np.int64], shift: 
     ``connected_components``); int32 while the nodes fit."""
     like = np.empty(0, np.int32 if n_nodes < 2**31 else np.int64)
     return _components_nb(int(n_nodes), np.ascontiguousarray(a), np.ascontiguousarray(b),
-                          int(shift), like)
+                          int(shift), like, np.empty(0, np.bool_))
 
 
 def roots(labels: NDArray[np.integer]) -> NDArray[np.bool_]:
@@ -31,15 +31,19 @@ def roots(labels: NDArray[np.integer]) -> NDArray[np.bool_]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _components_nb(n, a, b, shift, like):  # noqa: ANN001, ANN202
+def _components_nb(n, a, b, shift, like, keep):  # noqa: ANN001, ANN202
     """Connected components (union-find) of ``n`` nodes linked by ``a[i] >> shift`` –
-    ``b[i] >> shift``, numbered 0, 1, … in the order of their smallest node (as scipy's
-    ``connected_components``); one array of ``like``'s dtype, labelled in place."""
+    ``b[i] >> shift`` (both ends in ``keep`` unless it is empty), numbered 0, 1, … in
+    the order of their smallest node (as scipy's ``connected_components``); one array of
+    ``like``'s dtype, labelled in place."""
     parent = np.empty(n, like.dtype)
     for i in range(n):
         parent[i] = i
+    every = len(keep) == 0
     for i in range(len(a)):
         x, y = a[i] >> shift, b[i] >> shift
+        if not every and not (keep[x] and keep[y]):
+            continue
         while parent[x] != x:
             parent[x] = parent[parent[x]]
             x = parent[x]

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slicefem.meshing._classify import CONTOUR
-from slicefem.meshing._graph import components, roots
+from slicefem.meshing._graph import _components_nb
 
 __all__ = ["Rings", "repair_rings"]
 
@@ -66,8 +66,7 @@ class Rings:
             np.ascontiguousarray(kind, np.int64), np.ascontiguousarray(v, np.int64),
             np.ascontiguousarray(odd, np.bool_), np.array(rows, np.int64).reshape(-1, 6), n)
         (self.edge, self.edge_keys, self.succ, self.closed,
-         self.has_pred) = _ring_links_nb(edge, from_key, to_key, np.argsort(from_key),
-                                           np.argsort(to_key))
+         self.has_pred) = _ring_links_nb(edge, from_key, to_key, np.argsort(from_key))
         self.n = n
 
     def runs(self, kept: NDArray[np.bool_]) -> NDArray[np.int64]:
@@ -132,36 +131,40 @@ def _incidences_nb(kind, v, odd, rows, n):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _ring_links_nb(edge, from_key, to_key, o, q):  # noqa: ANN001, ANN202
-    """Edges in key order (``o`` sorts ``from_key``, ``q`` sorts ``to_key``), each
-    incidence's edge index, its successor (the incidence whose from key is its to key;
-    -1 on an open fan), which edges close a ring and which incidences have a
-    predecessor."""
+def _ring_links_nb(edge, from_key, to_key, o):  # noqa: ANN001, ANN202
+    """Edges in key order (``o`` sorts ``from_key``), each incidence's edge index, its
+    successor (the incidence whose from key is its to key: a scan of its edge's run
+    of the order; -1 on an open fan), which edges close a ring and which incidences
+    have a predecessor."""
     M = len(o)
     edge_of = np.empty(M, np.int64)
+    first = np.empty(M + 1, np.int64)   # start of each edge's run in the order
     n_edges = 0
     for t in range(M):
         if t == 0 or edge[o[t]] != edge[o[t - 1]]:
+            first[n_edges] = t
             n_edges += 1
         edge_of[o[t]] = n_edges - 1
+    first[n_edges] = M
+    fs = np.empty(M, np.int64)
+    for t in range(M):
+        fs[t] = from_key[o[t]]
     edge_keys = np.empty(n_edges, np.int64)
-    for i in range(M):
-        edge_keys[edge_of[i]] = edge[i]
+    for e in range(n_edges):
+        edge_keys[e] = edge[o[first[e]]]
     succ = np.full(M, -1, np.int64)
     closed = np.ones(n_edges, np.bool_)
     has_pred = np.zeros(M, np.bool_)
-    # both key lists in order: one merge pass
-    t = 0
-    for u in range(M):
-        i = q[u]
+    for i in range(M):
+        e = edge_of[i]
         target = to_key[i]
-        while t < M and from_key[o[t]] < target:
-            t += 1
-        if t < M and from_key[o[t]] == target:
-            succ[i] = o[t]
-            has_pred[o[t]] = True
+        for t in range(first[e], first[e + 1]):
+            if fs[t] == target:
+                succ[i] = o[t]
+                has_pred[o[t]] = True
+                break
         else:
-            closed[edge_of[i]] = False
+            closed[e] = False
     return edge_of, edge_keys, succ, closed, has_pred
 
 def _fix(cycle: list[int], closed: bool, kept: NDArray[np.bool_], free: NDArray[np.bool_],
@@ -337,8 +340,8 @@ class VertexStars:
     """Incidences (parent, slot) of one layer's slice vertices, and the links between
     incidences of the same vertex whose parents share a face containing it.
 
-    Built once per slab and layer; components of any subset are then a sparse
-    connected-components call.
+    Built once per slab and layer; components of any subset are then one union-find
+    pass (:meth:`split_vertices`).
     """
 
     def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], upper: bool,
@@ -353,27 +356,45 @@ class VertexStars:
             bool(upper), np.ascontiguousarray(contour_any, np.bool_), faces.other)
         self.n = n
 
-    def components(self, sel: NDArray[np.bool_]) -> NDArray[np.int64]:
-        """Component of every incidence (meaningful where ``sel``) within the subset: the
-        links with both ends selected, labels in the order of each component's smallest
-        member (:func:`slicefem.meshing._graph.components`)."""
-        sel = np.asarray(sel, bool)
-        keep = sel[self.a] & sel[self.b]
-        return components(len(self.p), self.a[keep], self.b[keep])
-
     def split_vertices(self, sel: NDArray[np.bool_]
                        ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
         """Vertices whose selected incidences form more than one component.
 
-        Returns ``(comp, idx, bad)``: the components (as :meth:`components`), the selected
-        incidences, and the vertices met by two or more components.
+        Returns ``(comp, idx, bad)``: the component of every incidence (meaningful where
+        ``sel``) within the subset, labelled in the order of each component's smallest
+        member (:func:`slicefem.meshing._graph.components` of the links with both ends
+        selected), the selected incidences, and the vertices met by two or more
+        components.
         """
-        comp = self.components(sel)
-        idx = np.flatnonzero(sel)
-        # links join incidences of one vertex only: count the components' smallest members
-        # per vertex
-        first = idx[roots(comp)[idx]]
-        return comp, idx, np.flatnonzero(np.bincount(self.vert[first], minlength=self.n) > 1)
+        like = np.empty(0, np.int32 if len(self.p) < 2**31 else np.int64)
+        return _split_vertices_nb(self.a, self.b, np.ascontiguousarray(sel, np.bool_),
+                                  self.vert, self.n, like)
+
+
+@numba.njit(cache=True, nogil=True)
+def _split_vertices_nb(a, b, sel, vert, n, like):  # noqa: ANN001, ANN202
+    """:meth:`VertexStars.split_vertices` in one pass."""
+    comp = _components_nb(len(sel), a, b, 0, like, sel)
+    # links join incidences of one vertex only: count the components' smallest members
+    # (the first node of each label) per vertex
+    count = np.zeros(n, np.int64)
+    seen = -1
+    k = 0
+    for x in range(len(sel)):
+        first = comp[x] > seen
+        if first:
+            seen = comp[x]
+        if sel[x]:
+            k += 1
+            if first:
+                count[vert[x]] += 1
+    idx = np.empty(k, np.int64)
+    k = 0
+    for x in range(len(sel)):
+        if sel[x]:
+            idx[k] = x
+            k += 1
+    return comp, idx, np.flatnonzero(count > 1)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -509,8 +530,10 @@ def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
         if not edge_ok.any():
             continue
         for want in (True, False):
-            bad = np.flatnonzero(_mid_link_components(
-                rings.parent, rings.edge, rings.succ, edge_ok, lo, up, j, want) > 1)
+            if want or len(bad):  # (again after repairs of the kept side)
+                counts = _mid_link_components(rings.parent, rings.edge, rings.succ, edge_ok,
+                                              lo, up, j)
+            bad = np.flatnonzero(counts[0 if want else 1] > 1)
             if want:
                 stats["pinched"] += len(bad)
             for e in bad:
@@ -531,38 +554,42 @@ def _find(parent, x):  # noqa: ANN001, ANN202
     return x
 
 
-@numba.njit(cache=True)
-def _mid_link_components(inc_parent, inc_edge, succ, edge_ok, lo, up, j, want):  # noqa: ANN001, ANN202
+@numba.njit(cache=True, nogil=True)
+def _mid_link_components(inc_parent, inc_edge, succ, edge_ok, lo, up, j):  # noqa: ANN001, ANN202
     """Components of the link of each cross edge's cut vertex (see
-    :func:`repair_midpoints`), per edge (0 where not examined): nodes are the lower
-    (``i``) and upper (``M + i``) pieces of each incidence ``i`` whose piece is kept
-    (``want``) or dropped at level ``j``; ring neighbours of one layer and the two
-    pieces of one parent are linked."""
+    :func:`repair_midpoints`), per edge (0 where not examined), of its kept pieces (row
+    0) and of its dropped pieces (row 1) at level ``j``: nodes are the lower and upper
+    pieces of the incidences of the examined edges; ring neighbours of one layer and the
+    two pieces of one parent are linked when both are kept or both dropped."""
     M = len(inc_parent)
-    uf = np.arange(2 * M)
-    kl = np.zeros(M, np.bool_)
-    ku = np.zeros(M, np.bool_)
+    loc = np.full(M, -1, np.int64)
+    K = 0
     for i in range(M):
         if edge_ok[inc_edge[i]]:
-            p = inc_parent[i]
-            kl[i] = (lo[p] > j) == want
-            ku[i] = (up[p] > j) == want
+            loc[i] = K
+            K += 1
+    inc = np.empty(K, np.int64)
+    kept = np.empty(2 * K, np.bool_)   # lower pieces 0..K-1, upper pieces K..2K-1
     for i in range(M):
-        if not edge_ok[inc_edge[i]]:
-            continue
-        pairs = ((i, M + i, kl[i] and ku[i]),
-                 (i, succ[i], succ[i] >= 0 and kl[i] and kl[max(succ[i], 0)]),
-                 (M + i, M + succ[i], succ[i] >= 0 and ku[i] and ku[max(succ[i], 0)]))
-        for a, b, ok in pairs:
-            if ok:
+        x = loc[i]
+        if x >= 0:
+            inc[x] = i
+            p = inc_parent[i]
+            kept[x] = lo[p] > j
+            kept[K + x] = up[p] > j
+    uf = np.arange(2 * K)
+    for x in range(K):
+        sx = succ[inc[x]]
+        y = loc[sx] if sx >= 0 else -1
+        for a, b in ((x, K + x), (x, y), (K + x, K + y)):
+            if (b == K + x or y >= 0) and kept[a] == kept[b]:
                 ra, rb = _find(uf, a), _find(uf, b)
                 if ra != rb:
                     uf[max(ra, rb)] = min(ra, rb)
-    cnt = np.zeros(len(edge_ok), np.int64)
-    for x in range(2 * M):
-        i = x % M
-        if (kl[i] if x < M else ku[i]) and _find(uf, x) == x:
-            cnt[inc_edge[i]] += 1
+    cnt = np.zeros((2, len(edge_ok)), np.int64)
+    for a in range(2 * K):
+        if _find(uf, a) == a:
+            cnt[0 if kept[a] else 1, inc_edge[inc[a % K]]] += 1
     return cnt
 
 
@@ -823,18 +850,28 @@ def repair_mid_faces(faces: MidFaces, level: NDArray[np.int64], own: NDArray[np.
     q = faces.quad
     if len(q) == 0:
         return stats
-    L = level[q]
-    bad = np.zeros(len(q), bool)
-    for r in range(R + 1):
-        k = L == r
-        bad |= (k & ~np.roll(k, -1, axis=1)).sum(1) > 1
-    for i in np.flatnonzero(bad):
+    for i in np.flatnonzero(_quad_split_nb(q, np.ascontiguousarray(level, np.int64), R)):
         stats["broken"] += 1
         if _fix_region_ring(list(q[i]), True, level, own, blocked, keep_union=True):
             stats["fixed"] += 1
         else:
             stats["left"] += 1
     return stats
+
+
+@numba.njit(cache=True, nogil=True)
+def _quad_split_nb(q, level, R):  # noqa: ANN001, ANN202
+    """Quads whose four pieces hold some level ``0..R`` in two runs or more."""
+    out = np.zeros(len(q), np.bool_)
+    for i in range(len(q)):
+        for r in range(R + 1):
+            runs = 0
+            for c in range(4):
+                runs += (level[q[i, c]] == r) and (level[q[i, (c + 1) % 4]] != r)
+            if runs > 1:
+                out[i] = True
+                break
+    return out
 
 
 def repair_region_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[np.int8],
@@ -1040,6 +1077,19 @@ def _two_layer_link_excess(cand, first_inc, parent, succ, lo, up, R):  # noqa: A
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _level_span_nb(e_of, p_of, lo, up, E, R):  # noqa: ANN001, ANN202
+    """Edges whose parents' lower and upper pieces span three levels or more."""
+    vmin = np.full(E, R + 1, np.int64)
+    vmax = np.zeros(E, np.int64)
+    for i in range(len(e_of)):
+        x, y = lo[p_of[i]], up[p_of[i]]
+        e = e_of[i]
+        vmin[e] = min(vmin[e], x, y)
+        vmax[e] = max(vmax[e], x, y)
+    return vmax - vmin >= 2
+
+
 def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArray[np.int64],
                  R: int, max_moves: int = 2000) -> NDArray[np.int64] | None:
     """Levels of the middle pieces when a slab needs three layers (spec §4.3/R4), else None.
@@ -1088,13 +1138,9 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
         return None
     e_of, p_of = rings.edge, rings.parent
     E = len(rings.edge_keys)
-    a = np.minimum(lo, up)[p_of]
-    b = np.maximum(lo, up)[p_of]
-    vmin = np.full(E, R + 1, np.int64)
-    vmax = np.zeros(E, np.int64)
-    np.minimum.at(vmin, e_of, a)
-    np.maximum.at(vmax, e_of, b)
-    cand = np.flatnonzero(rings.closed & (vmax - vmin >= 2))
+    span = _level_span_nb(e_of, p_of, np.ascontiguousarray(lo, np.int64),
+                          np.ascontiguousarray(up, np.int64), E, R)
+    cand = np.flatnonzero(rings.closed & span)
     if len(cand) == 0:
         return None
     cycles: dict[int, list[int]] = {}
