@@ -68,15 +68,28 @@ class Rings:
         (self.edge, self.edge_keys, self.succ, self.closed,
          self.has_pred) = _ring_links_nb(edge, from_key, to_key, np.argsort(from_key))
         self.n = n
+        self._by_edge = None  # incidences grouped by edge (for :meth:`cycle`), on demand
 
     def runs(self, kept: NDArray[np.bool_]) -> NDArray[np.int64]:
         """Number of runs of kept parents around each edge (a ring or an open fan)."""
         return _run_ends(self.parent, self.succ, self.edge, len(self.edge_keys),
                          np.ascontiguousarray(kept, np.bool_))
 
+    def first_incidence(self) -> NDArray[np.int64]:
+        """The smallest incidence of each edge."""
+        order, first = self._grouped()
+        return order[first[:-1]]
+
+    def _grouped(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Incidences in edge order (increasing within an edge) and each edge's start."""
+        if self._by_edge is None:
+            self._by_edge = _by_key_nb(self.edge, len(self.edge_keys))
+        return self._by_edge
+
     def cycle(self, e: int) -> tuple[list[int], bool]:
         """Parents around edge ``e`` in order, and whether they close a ring."""
-        inc = np.flatnonzero(self.edge == e)
+        order, first = self._grouped()
+        inc = order[first[e]:first[e + 1]]
         heads = inc[~self.has_pred[inc]]
         start = int(heads[0]) if len(heads) else int(inc[0])
         out, i = [], start
@@ -86,6 +99,23 @@ class Rings:
             if i < 0 or i == start or len(out) > 10_000:
                 break
         return out, bool(self.closed[e])
+
+
+@numba.njit(cache=True, nogil=True)
+def _by_key_nb(key, n_keys):  # noqa: ANN001, ANN202
+    """Counting sort: the indices in key order (increasing within a key) and the start
+    of each key's run (``n_keys + 1``)."""
+    start = np.zeros(n_keys + 1, np.int64)
+    for i in range(len(key)):
+        start[key[i] + 1] += 1
+    for k in range(n_keys):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    order = np.empty(len(key), np.int64)
+    for i in range(len(key)):
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return order, start
 
 
 @numba.njit(cache=True)
@@ -464,12 +494,9 @@ def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[n
     R = own.shape[0]
     p_all, vert_all, n = stars.p, stars.vert, stars.n
     for j in range(R):
-        at = contour[j, vert_all]
+        at = np.ascontiguousarray(contour[j])
         for want in (True, False):
-            kept_inc = level[p_all] > j
-            has_kept = np.zeros(n, bool)
-            has_kept[vert_all[kept_inc]] = True
-            sel = at & (kept_inc if want else ~kept_inc) & has_kept[vert_all]
+            sel = _side_nb(level, p_all, vert_all, at, j, want, n)
             if not sel.any():
                 continue
             comp, idx, bad = stars.split_vertices(sel)
@@ -497,6 +524,20 @@ def repair_vertices(stars: VertexStars, level: NDArray[np.int64], own: NDArray[n
                     level[other] = np.maximum(level[other], j + 1)
                 stats["fixed"] += 1
     return stats
+
+
+@numba.njit(cache=True, nogil=True)
+def _side_nb(level, p, vert, at, j, want, n):  # noqa: ANN001, ANN202
+    """Incidences at a vertex of ``at`` holding a kept piece (level > ``j``) whose own
+    piece is kept (``want``) or dropped."""
+    has_kept = np.zeros(n, np.bool_)
+    for x in range(len(p)):
+        if level[p[x]] > j:
+            has_kept[vert[x]] = True
+    out = np.empty(len(p), np.bool_)
+    for x in range(len(p)):
+        out[x] = at[vert[x]] and has_kept[vert[x]] and ((level[p[x]] > j) == want)
+    return out
 
 
 def repair_midpoints(rings: Rings, lo: NDArray[np.int64], up: NDArray[np.int64],
@@ -1151,10 +1192,7 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
         return cycles[e]
 
     # the first incidence of each edge starts its walk (closed rings: any start will do)
-    o = np.argsort(e_of, kind="stable")
-    starts = np.r_[0, np.flatnonzero(np.diff(e_of[o])) + 1]
-    first_inc = np.empty(E, np.int64)
-    first_inc[e_of[o][starts]] = o[starts]
+    first_inc = rings.first_incidence()
     excess = _two_layer_link_excess(cand.astype(np.int64), first_inc, p_of.astype(np.int64),
                                     rings.succ.astype(np.int64), lo.astype(np.int64),
                                     up.astype(np.int64), int(R))

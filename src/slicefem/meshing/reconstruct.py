@@ -187,12 +187,21 @@ def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses, j: int)
     return np.where(blob >= 0, comp[np.maximum(blob, 0)], -1).astype(np.int64)
 
 
+@numba.njit(cache=True, nogil=True)
 def _inter(comp, v):  # noqa: ANN001, ANN202
     """Tets whose vertices (outside the solid ignored) lie in two components."""
-    cv = comp[v]
-    cmax = cv.max(1)
-    cmin = np.where(cv >= 0, cv, np.int64(1) << 62).min(1)
-    return (cmax >= 0) & (cmin != cmax)
+    out = np.zeros(len(v), np.bool_)
+    for t in range(len(v)):
+        c0 = -1
+        for c in range(4):
+            x = comp[v[t, c]]
+            if x >= 0:
+                if c0 < 0:
+                    c0 = x
+                elif x != c0:
+                    out[t] = True
+                    break
+    return out
 
 
 def _keep_table(c1, c2):  # noqa: ANN001, ANN202
