@@ -11,15 +11,7 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from slicefem.meshing._repair import (
-    CROSS,
-    LOWER_EDGES,
-    UPPER_EDGES,
-    Faces,
-    MidFaces,
-    Rings,
-    VertexStars,
-)
+from slicefem.meshing import _repair as rp
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing.reconstruct import _split_tets
 
@@ -42,10 +34,10 @@ def _orient(p, t):
 
 
 @pytest.mark.parametrize("keep", [1.0, 0.6])
-@pytest.mark.parametrize("table", [None, LOWER_EDGES, UPPER_EDGES])
+@pytest.mark.parametrize("table", [None, rp.LOWER_EDGES, rp.UPPER_EDGES])
 def test_rings_match_the_geometric_rotation(keep, table):
     kind, v, odd, p = _slab(keep=keep)
-    r = Rings(kind, v, odd, table)
+    r = rp.Rings(kind, v, odd, table)
     n = r.n
     # every incidence: its parent holds its edge; edges in key order, no repeats
     a, b = r.edge_keys // n, r.edge_keys % n
@@ -55,7 +47,7 @@ def test_rings_match_the_geometric_rotation(keep, table):
     assert np.all(np.diff(r.edge_keys) > 0)
     # reference: incidences per (table kind, slots); the successor of (t, e) is the other
     # parent across the face (e, d) where (a, b, c, d) is positive
-    tab = CROSS if table is None else table
+    tab = rp.CROSS if table is None else table
     expected = sum(int((kind == typ).sum()) * len(slots) for typ, slots in tab.items())
     assert len(r.parent) == expected
     face_of = {}
@@ -99,7 +91,7 @@ def test_rings_match_the_geometric_rotation(keep, table):
 def test_faces_vertex_stars_and_mid_faces_match_brute_force(keep):
     kind, v, odd, p = _slab(keep=keep, seed=1)
     m = len(kind)
-    f = Faces(v)
+    f = rp.Faces(v)
     by_face = {}
     for t, s in itertools.product(range(m), range(4)):
         by_face.setdefault(frozenset(np.delete(v[t], s).tolist()), []).append(4 * t + s)
@@ -114,7 +106,7 @@ def test_faces_vertex_stars_and_mid_faces_match_brute_force(keep):
     contour = np.zeros(int(v.max()) + 1, bool)
     contour[::3] = True
     for upper in (False, True):
-        st = VertexStars(kind, v, upper, contour, f)
+        st = rp.VertexStars(kind, v, upper, contour, f)
         ref = [(t, s) for t in range(m) for s in range(4)
                if (s >= kind[t]) == upper and contour[v[t, s]]]
         assert list(zip(st.p.tolist(), st.s.tolist())) == ref
@@ -143,7 +135,7 @@ def test_faces_vertex_stars_and_mid_faces_match_brute_force(keep):
             per_vertex.setdefault(int(st.vert[x]), set()).add(int(comp[x]))
         assert bad.tolist() == sorted(x for x, c in per_vertex.items() if len(c) > 1)
     # mid faces: shared faces with vertices on both slices, in key order
-    q = MidFaces(kind, v, f).quad
+    q = rp.MidFaces(kind, v, f).quad
     ref = []
     for slots in by_face.values():
         if len(slots) == 2:
