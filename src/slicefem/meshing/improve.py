@@ -1358,10 +1358,11 @@ def improve(
                     sm, fixed, planar=planar, rounds=max_steps))
                 if so is not None:
                     candidates.append((so, steps[-1]))
-            # Then flips and smoothing in rounds, from the last candidate.
+            # Then flips, smoothing and insertion in rounds, from the best candidate so far.
             optimise = importlib.import_module("slicefem.meshing._optimise").optimise
-            fl = attempt(name + "+flip", lambda last=candidates[-1][0]: optimise(
-                last, constraint_faces(last, planes)[0], fixed, planar=planar, rounds=max_steps))
+            start = max(candidates, key=lambda c: score(c[1]))[0]
+            fl = attempt(name + "+flip", lambda: optimise(
+                start, constraint_faces(start, planes)[0], fixed, planar=planar, rounds=max_steps))
             if fl is not None:
                 candidates.append((fl, steps[-1]))
 
