@@ -19,7 +19,9 @@ region, and its new faces lie inside them: the kept faces are the same set after
 
 :func:`optimise` alternates these flips with the dihedral-driven smoothing
 (:func:`slicefem.meshing.improve.smooth_interior`, :func:`~slicefem.meshing.improve.optimise_worst`)
-until a round gains nothing.
+until a round gains nothing, then tries rounds that first :func:`insert` interior points
+next to the short edges of needle kept faces (where a tet on such a face needs its apex),
+each round kept only if it gains.
 
 The hot loops are numba kernels (``cache=True``) on a tet adjacency (neighbour across the
 face opposite each vertex) updated in place, with a free list for the slots of removed tets.
@@ -499,10 +501,10 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
     """Flips and smoothing in rounds, then rounds that insert points first, each kept
     only where it raises the worst dihedral angle or (that not lower) its 1st percentile.
 
-    Each round: (:func:`insert`), :func:`flip`, then
-    :func:`slicefem.meshing.improve.smooth_interior` (target 30°) and
-    :func:`~slicefem.meshing.improve.optimise_worst`. Points move only where ``fixed`` is
-    false (``planar``: in their ``z`` plane); inserted points are free.
+    Each round: :func:`flip`, then :func:`slicefem.meshing.improve.smooth_interior`
+    (target 30°) and :func:`~slicefem.meshing.improve.optimise_worst`; an insertion round:
+    :func:`insert`, then two such rounds. Points move only where ``fixed`` is false
+    (``planar``: in their ``z`` plane); inserted points are free.
 
     Parameters
     ----------
@@ -533,12 +535,16 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
     cur, best = mesh, stats(mesh)
     inserting = False
     for _ in range(rounds):
-        m, n_new = insert(cur, kept) if inserting else (cur, 0)
-        grow = m.n_points - len(fixed)  # inserted points are free
-        fixed, planar = np.r_[fixed, np.zeros(grow, bool)], np.r_[planar, np.zeros(grow, bool)]
-        m, moves = flip(m, kept, below=below)
-        m = smooth_interior(m, fixed, sweeps=sweeps, planar=planar, target=30.0)
-        m = optimise_worst(m, fixed, planar=planar, rounds=sweeps)
+        if inserting:  # the splits' poor tets need flips and smoothing before it is judged
+            m = insert(cur, kept)[0]
+            grow = m.n_points - len(fixed)  # inserted points are free
+            fixed, planar = np.r_[fixed, np.zeros(grow, bool)], np.r_[planar, np.zeros(grow, bool)]
+            m = optimise(m, kept, fixed, planar=planar, rounds=2, below=below, sweeps=sweeps,
+                         insert_points=False)
+        else:
+            m = flip(cur, kept, below=below)[0]
+            m = smooth_interior(m, fixed, sweeps=sweeps, planar=planar, target=30.0)
+            m = optimise_worst(m, fixed, planar=planar, rounds=sweeps)
         s = stats(m)
         if better(s, best):
             cur, best = m, s
