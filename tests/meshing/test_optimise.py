@@ -10,7 +10,7 @@ import pytest
 from slicefem import phantoms
 from slicefem.cases import CASES
 from slicefem.mesh import TetMesh, check_mesh
-from slicefem.meshing._optimise import flip, insert, optimise
+from slicefem.meshing._optimise import flip, optimise
 from slicefem.meshing.improve import constraint_faces, improve, kept_geometry, slice_planes
 from slicefem.meshing.quality import min_dihedral_arrays
 from slicefem.meshing.reconstruct import reconstruct
@@ -142,29 +142,7 @@ def test_optimise_rounds_move_only_free_points_and_never_lower_the_worst_angle(h
     assert verify(out, stack).passed
 
 
-def test_insert_splits_tets_next_to_needle_faces_with_the_geometry_kept():
-    from test_improve import extruded
-
-    mesh, stack = extruded(n_outer=400)  # contours much finer than the slice spacing
-    planes = slice_planes(mesh, stack)
-    kept = constraint_faces(mesh, planes)[0]
-    out, n = insert(mesh, kept, below=10)
-    assert n > 0 and out.n_points == mesh.n_points + n and out.n_tets == mesh.n_tets + 3 * n
-    assert np.array_equal(out.points[:mesh.n_points], mesh.points)
-    assert _face_set(out, planes) == _face_set(mesh, planes)  # the new points are inside
-    assert (out.volumes > 0).all()
-    v0, v1 = mesh.region_volumes(), out.region_volumes()
-    for k in v0:
-        assert v1[k] == pytest.approx(v0[k], rel=1e-12)
-    assert kept_geometry(mesh, out, planes)["kept"]
-    assert verify(out, stack).passed
-    # Each new point is closer to the kept faces than the slab is thick: next to a needle.
-    new = out.points[mesh.n_points:]
-    assert (imp._dist_to_faces(new, mesh.points, kept) < 0.05).all()
-    check_mesh(out)
-
-
-def out_stats(m):
+def _stats(m):
     d = min_dihedral_arrays(m.points, m.tets)[0]
     return float(d.min()), float(np.percentile(d, 1))
 
@@ -182,7 +160,7 @@ def test_improve_with_flips_passes_verify(build):
     # Flips and smoothing from the best candidate beat every other one here.
     assert [s["name"] for s in rep.steps if s["accepted"]] == ["gmsh+flip"]
     others = [s for s in rep.steps if s.get("min_dihedral") is not None and not s["accepted"]]
-    assert out_stats(out)[0] >= max(s["min_dihedral"] for s in others) - 1e-9
+    assert _stats(out)[0] >= max(s["min_dihedral"] for s in others) - 1e-9
     assert rep.verification["passed"] and rep.geometry["kept"]
     assert verify(out, stack).passed
     assert (out.volumes > 0).all()

@@ -19,9 +19,7 @@ region, and its new faces lie inside them: the kept faces are the same set after
 
 :func:`optimise` alternates these flips with the dihedral-driven smoothing
 (:func:`slicefem.meshing.improve.smooth_interior`, :func:`~slicefem.meshing.improve.optimise_worst`)
-until a round gains nothing, then tries rounds that first :func:`insert` interior points
-next to the short edges of needle kept faces (where a tet on such a face needs its apex),
-each round kept only if it gains.
+until a round gains nothing.
 
 The hot loops are numba kernels (``cache=True``) on a tet adjacency (neighbour across the
 face opposite each vertex) updated in place, with a free list for the slots of removed tets.
@@ -36,7 +34,7 @@ from slicefem.mesh import TET_FACES, TetMesh
 from slicefem.meshing.improve import optimise_worst, smooth_interior
 from slicefem.meshing.quality import min_dihedral_arrays
 
-__all__ = ["flip", "insert", "optimise"]
+__all__ = ["flip", "optimise"]
 
 _MAX_RING = 12  # the largest edge ring tried (DP tables are sized for it)
 
@@ -427,84 +425,16 @@ def flip(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 40.0, passes:
     return out, int(state[2])
 
 
-def insert(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 10.0, offset: float = 0.8
-           ) -> tuple[TetMesh, int]:
-    """Interior points next to the short edges of needle kept faces, each splitting the
-    tet it lies in into four (to be followed by :func:`flip` and smoothing).
-
-    A tet below ``below`` degrees with one kept face gets a point at ``offset`` times the
-    face's shortest edge inside from that edge's midpoint: the apex a tet on a needle face
-    needs for large dihedral angles. The point is inserted only where it lies strictly
-    inside a tet of the same region (every sub-tet ``6 V > 1e-12 s^3``) incident to the
-    edge, and no two split tets are neighbours.
-
-    Returns
-    -------
-    (TetMesh, int)
-        The old points first, then the inserted ones; how many were inserted.
-    """
-    P, T = mesh.points, mesh.tets
-    nb, keep = _adjacency(T, mesh.n_points, np.asarray(kept, np.int64).reshape(-1, 3))
-    d = min_dihedral_arrays(P, T)[0]
-    cand = np.flatnonzero((d < below) & (keep.sum(axis=1) == 1))
-    cand = cand[np.argsort(d[cand], kind="stable")]
-    j = keep[cand].argmax(axis=1)
-    F = T[cand[:, None], TET_FACES[j]]  # outward of the tet
-    pf = P[F]
-    el = np.linalg.norm(pf[:, [1, 2, 0]] - pf, axis=2)
-    r = np.arange(len(cand))
-    k = el.argmin(axis=1)
-    s = el[r, k]
-    nrm = np.cross(pf[:, 1] - pf[:, 0], pf[:, 2] - pf[:, 0])
-    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
-    new = (pf[r, k] + pf[r, (k + 1) % 3]) / 2 - nrm * (offset * s)[:, None]
-    vv = T.ravel()
-    order = np.argsort(vv, kind="stable")
-    vt = order // 4
-    starts = np.searchsorted(vv[order], np.arange(mesh.n_points + 1))
-    used = np.zeros(len(T), bool)
-    hosts, pts = [], []
-    for i, v in enumerate(F[r, k]):
-        ts = vt[starts[v]:starts[v + 1]]
-        ts = ts[(mesh.region[ts] == mesh.region[cand[i]]) & ~used[ts]]
-        inside = np.ones(len(ts), bool)
-        for jj in range(4):
-            X = P[T[ts]]
-            X[:, jj] = new[i]
-            v6 = np.einsum("ij,ij->i", X[:, 1] - X[:, 0], np.cross(X[:, 2] - X[:, 0], X[:, 3] - X[:, 0]))
-            inside &= v6 > 1e-12 * s[i] ** 3
-        if inside.any():
-            h = ts[np.argmax(inside)]
-            used[h] = True
-            used[nb[h][nb[h] >= 0]] = True
-            hosts.append(h)
-            pts.append(new[i])
-    if not hosts:
-        return mesh, 0
-    hosts = np.asarray(hosts, np.int64)
-    ids = mesh.n_points + np.arange(len(hosts))
-    subs = []
-    for jj in range(4):
-        tt = T[hosts].copy()
-        tt[:, jj] = ids
-        subs.append(tt)
-    rest = np.ones(len(T), bool)
-    rest[hosts] = False
-    out = TetMesh(np.r_[P, np.asarray(pts)], np.concatenate([T[rest], *subs]),
-                  np.r_[mesh.region[rest], np.tile(mesh.region[hosts], 4)], mesh.region_names)
-    return out, len(hosts)
-
-
 def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
              planar: NDArray[np.bool_] | None = None, rounds: int = 4, below: float = 40.0,
-             sweeps: int = 2, insert_points: bool = True) -> TetMesh:
-    """Flips and smoothing in rounds, then rounds that insert points first, each kept
-    only where it raises the worst dihedral angle or (that not lower) its 1st percentile.
+             sweeps: int = 2) -> TetMesh:
+    """Flips and smoothing in rounds, until a round raises neither the worst dihedral
+    angle nor its 1st percentile.
 
     Each round: :func:`flip`, then :func:`slicefem.meshing.improve.smooth_interior`
-    (target 30°) and :func:`~slicefem.meshing.improve.optimise_worst`; an insertion round:
-    :func:`insert`, then two such rounds. Points move only where ``fixed`` is false
-    (``planar``: in their ``z`` plane); inserted points are free.
+    (target 30°) and :func:`~slicefem.meshing.improve.optimise_worst`. Neither step
+    lowers the worst angle; points move only where ``fixed`` is false (``planar``: in
+    their ``z`` plane).
 
     Parameters
     ----------
@@ -515,42 +445,24 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
         As in :func:`~slicefem.meshing.improve.smooth_interior`.
     rounds, below, sweeps : int, float, int
         Rounds at most; the flip threshold (degrees); smoothing sweeps per round.
-    insert_points : bool, default: True
-        Go on with insertion rounds once a round without gains nothing.
 
     Returns
     -------
     TetMesh
-        The old points first (moved only where free), then any inserted ones.
     """
     def stats(m: TetMesh) -> tuple[float, float]:
         d = min_dihedral_arrays(m.points, m.tets)[0]
         return float(d.min()), float(np.percentile(d, 1))
 
-    planar = np.zeros(mesh.n_points, bool) if planar is None else planar
-
-    def better(s: tuple[float, float], b: tuple[float, float]) -> bool:
-        return s[0] > b[0] + 1e-9 or (s[0] >= b[0] - 1e-9 and s[1] > b[1] + 1e-9)
-
     cur, best = mesh, stats(mesh)
-    inserting = False
     for _ in range(rounds):
-        if inserting:  # the splits' poor tets need flips and smoothing before it is judged
-            m = insert(cur, kept)[0]
-            grow = m.n_points - len(fixed)  # inserted points are free
-            fixed, planar = np.r_[fixed, np.zeros(grow, bool)], np.r_[planar, np.zeros(grow, bool)]
-            m = optimise(m, kept, fixed, planar=planar, rounds=2, below=below, sweeps=sweeps,
-                         insert_points=False)
-        else:
-            m = flip(cur, kept, below=below)[0]
-            m = smooth_interior(m, fixed, sweeps=sweeps, planar=planar, target=30.0)
-            m = optimise_worst(m, fixed, planar=planar, rounds=sweeps)
+        m, moves = flip(cur, kept, below=below)
+        m = smooth_interior(m, fixed, sweeps=sweeps, planar=planar, target=30.0)
+        m = optimise_worst(m, fixed, planar=planar, rounds=sweeps)
         s = stats(m)
-        if better(s, best):
-            cur, best = m, s
-        elif insert_points and not inserting:  # flips and smoothing are done: insert
-            inserting = True
-        else:
+        if not (s[0] > best[0] + 1e-9 or (s[0] >= best[0] - 1e-9 and s[1] > best[1] + 1e-9)):
+            if s[0] >= best[0] - 1e-9 and moves:
+                cur = m
             break
-        fixed, planar = fixed[:cur.n_points], planar[:cur.n_points]
+        cur, best = m, s
     return cur

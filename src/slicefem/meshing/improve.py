@@ -1358,7 +1358,7 @@ def improve(
                     sm, fixed, planar=planar, rounds=max_steps))
                 if so is not None:
                     candidates.append((so, steps[-1]))
-            # Then flips, smoothing and insertion in rounds, from the best candidate so far.
+            # Then flips and smoothing in rounds, from the best candidate so far.
             optimise = importlib.import_module("slicefem.meshing._optimise").optimise
             start = max(candidates, key=lambda c: score(c[1]))[0]
             fl = attempt(name + "+flip", lambda: optimise(
