@@ -199,6 +199,36 @@ def test_cells_meshed_one_at_a_time_conform_and_each_mesher_keeps_the_facets():
         imp._check_cell(p, t, loc[F[fc]], vol[c] * 1.001)
 
 
+def test_cells_meshed_in_two_gmsh_processes_give_the_same_mesh_as_in_one(monkeypatch):
+    mesh, stack = extruded()
+    P, F, pairs, ncell, cell = imp._refined_facets(mesh, np.asarray(stack.z, float), None, 1.3)
+    seeds, seed_region = imp._cell_seeds(mesh, cell, ncell)
+    vol = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
+    args = (P, F, pairs, ncell, seeds, seed_region, vol, None, None, "gmsh", 1.3, 12.0)
+    n1, n2 = [], []
+    one = imp._mesh_cells(*args, n1, workers=1)
+    two = imp._mesh_cells(*args, n2, workers=2)
+    assert n1 == n2 == []
+    for a, b in zip(one, two, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # A Gmsh process that dies on one cell costs that cell only: it falls back to the next
+    # mesher (HXT, in a fresh process) while the other process goes on.
+    real = imp._GmshWorker.submit
+    calls = []
+
+    def dying(self, a):
+        calls.append(a[-1])
+        real(self, a)
+        if len(calls) == 2:
+            self.proc.kill()
+
+    monkeypatch.setattr(imp._GmshWorker, "submit", dying)
+    notes = []
+    out = imp._compact(*imp._mesh_cells(*args, notes, workers=2), mesh.region_names)
+    assert len(notes) == 1 and "died" in notes[0] and calls.count(10) == 1, (notes, calls)
+    assert kept_geometry(mesh, out, stack.z)["kept"]
+
+
 def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
     mesh, stack = extruded()
     P, F, pairs, ncell, cell = imp._refined_facets(mesh, np.asarray(stack.z, float), None, 1.3)

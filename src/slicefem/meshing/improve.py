@@ -810,17 +810,21 @@ class _GmshWorker:
         os.close(w_out)
         self.req, self.out = Connection(w_req, readable=False), Connection(r_out, writable=False)
 
-    def call(self, args: tuple, timeout: float) -> Any:
-        """``_mesh_gmsh(*args)`` in the child; MeshingError on failure, crash or timeout
-        (the child is then gone: make a new worker)."""
+    def submit(self, args: tuple) -> None:
+        """Send ``_mesh_gmsh(*args)`` to the child (collect it with :meth:`result`)."""
         if not self.alive:  # never write to a dead child's pipe (SIGPIPE where not ignored)
             self.close()
             raise MeshingError(f"gmsh: the mesher process died (exit {self.proc.poll()})")
         try:
             self.req.send(args)
-            if not self.out.poll(timeout):
-                self.close()
-                raise MeshingError(f"gmsh: no result within {timeout:.0f} s")
+        except OSError as err:
+            self.close()
+            raise MeshingError(f"gmsh: the mesher process died (exit {self.proc.poll()})") from err
+
+    def result(self) -> Any:
+        """The submitted call's result; MeshingError on failure or crash (the child is then
+        gone: make a new worker)."""
+        try:
             ok, res = self.out.recv()
         except (EOFError, OSError) as err:
             self.close()
@@ -828,6 +832,14 @@ class _GmshWorker:
         if not ok:
             raise MeshingError(res)
         return res
+
+    def call(self, args: tuple, timeout: float) -> Any:
+        """``_mesh_gmsh(*args)`` in the child; MeshingError on failure, crash or timeout."""
+        self.submit(args)
+        if not self.out.poll(timeout):
+            self.close()
+            raise MeshingError(f"gmsh: no result within {timeout:.0f} s")
+        return self.result()
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -866,13 +878,18 @@ def _serve(r: int, w: int) -> None:
 
 
 def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvol, mesher,
-                radius_edge, min_dihedral, notes):
+                radius_edge, min_dihedral, notes, workers=None):
     """Step 2, one cell at a time (the facets between cells are fixed, so the cells' meshes
     conform). Per cell, the first of these whose mesh has exactly the cell's facets as its
     boundary and the cell's volume: Gmsh Delaunay (the better of its mesh as generated and
     after the extra optimisation), Gmsh HXT, TetGen ``-pYq`` (``mesher`` picks which comes
-    first). ``notes`` gets one line per fallback. Returns ``(points, tets, region)``: ``P``
-    followed by the added points."""
+    first). Gmsh runs in ``workers`` child processes (default: up to 2, one per core), one
+    cell each at a time; TetGen in this process. The result does not depend on
+    ``workers``: the cells are put together in their order. ``notes`` gets one line per
+    fallback. Returns ``(points, tets, region)``: ``P`` followed by the added points."""
+    from collections import deque
+    from multiprocessing.connection import wait
+
     chain = {"gmsh": (1, 10, "tetgen"), "auto": (1, 10, "tetgen"), "hxt": (10, 1, "tetgen"),
              "tetgen": ("tetgen", 1, 10)}[mesher]
     used_cells = np.unique(pairs[pairs >= 0])
@@ -881,50 +898,102 @@ def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvo
         ok = pairs[:, side] >= 0
         for f, c in zip(np.flatnonzero(ok), pairs[ok, side], strict=True):
             on_cell[c].append(f)
-    extra, tets, region = [], [], []
-    n_extra = len(P)
-    worker = None
+    job = {}
+    for c in used_cells:
+        fc = np.asarray(on_cell[c], np.int64)
+        used = np.unique(F[fc])
+        loc = np.full(len(P), -1)
+        loc[used] = np.arange(len(used))
+        job[c] = (fc, used, loc[F[fc]], np.sort(np.where(pairs[fc] == c, 0, -1), axis=1))
+    stage = dict.fromkeys(used_cells, 0)
+    why = {c: [] for c in used_cells}
+    res = {}
+    todo = deque(used_cells)
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    pool: list[_GmshWorker | None] = [None] * max(1, int(workers))
+    busy: dict[int, tuple[Any, Any, float]] = {}  # pool slot -> (cell, mesher, deadline)
+
+    def done(c, how, out=None, err=None):
+        if out is not None:
+            try:
+                _check_cell(out[0], out[1], job[c][2], float(cell_volume[c]))
+                res[c] = out
+                return
+            except (MeshingError, RuntimeError, ValueError) as e:
+                err = e
+        name = {1: "gmsh", 10: "hxt"}.get(how, how)
+        why[c].append(f"{name}: {str(err)[:120]}")
+        stage[c] += 1
+        if stage[c] == len(chain):
+            raise MeshingError(f"cell {c} ({len(job[c][0])} facets): no mesher kept its facets "
+                               f"({'; '.join(why[c])})")
+        todo.appendleft(c)
+
     try:
-        for c in used_cells:
-            fc = np.asarray(on_cell[c], np.int64)
-            used = np.unique(F[fc])
-            loc = np.full(len(P), -1)
-            loc[used] = np.arange(len(used))
-            lf = loc[F[fc]]
-            lp = np.sort(np.where(pairs[fc] == c, 0, -1), axis=1)  # the cell is cell 0 here
-            res, why = None, []
-            for how in chain:
-                try:
-                    if how == "tetgen":
+        while todo or busy:
+            for _ in range(len(todo)):  # start what can start
+                c = todo.popleft()
+                how = chain[stage[c]]
+                fc, used, lf, lp = job[c]
+                if how == "tetgen":
+                    try:
                         out = _mesh_tetgen(P[used], lf, None, seeds[[c]], cell_region[[c]],
                                            None if maxvol is None else maxvol[[c]], radius_edge,
                                            min_dihedral)
+                    except (MeshingError, RuntimeError, ValueError) as err:
+                        done(c, how, err=err)
                     else:
-                        if worker is None or not worker.alive:
-                            worker = _GmshWorker()
-                        outs = worker.call((P[used], lf, lp, 1, cell_region[[c]], size, how),
-                                           timeout=60 + 0.02 * len(fc))
-                        out = max(outs, key=lambda o: _cell_score(o[0], o[1], min_dihedral))
-                    _check_cell(out[0], out[1], lf, float(cell_volume[c]))
-                    res = out
-                    break
-                except (MeshingError, RuntimeError, ValueError) as err:
-                    name = {1: "gmsh", 10: "hxt"}.get(how, how)
-                    why.append(f"{name}: {str(err)[:120]}")
-            if res is None:
-                raise MeshingError(f"cell {c} ({len(fc)} facets): no mesher kept its facets "
-                                   f"({'; '.join(why)})")
-            if why:
-                notes.append(f"cell {c} ({len(fc)} facets): {'; '.join(why)}; the next mesher instead")
-            p, t, r = res
-            gid = np.r_[used, n_extra + np.arange(len(p) - len(used))]
-            n_extra += len(p) - len(used)
-            extra.append(p[len(used):])
-            tets.append(gid[t])
-            region.append(r)
+                        done(c, how, out)
+                    continue
+                slot = next((i for i in range(len(pool)) if i not in busy), None)
+                if slot is None:
+                    todo.append(c)
+                    continue
+                try:
+                    if pool[slot] is None or not pool[slot].alive:
+                        pool[slot] = _GmshWorker()
+                    pool[slot].submit((P[used], lf, lp, 1, cell_region[[c]], size, how))
+                except MeshingError as err:
+                    done(c, how, err=err)
+                    continue
+                busy[slot] = (c, how, time.monotonic() + 60 + 0.02 * len(fc))
+            if not busy:
+                continue
+            wait([pool[i].out for i in busy],
+                 timeout=max(0.0, min(d for _, _, d in busy.values()) - time.monotonic()))
+            for slot in list(busy):
+                c, how, deadline = busy[slot]
+                w = pool[slot]
+                if w.out.poll():
+                    del busy[slot]
+                    try:
+                        outs = w.result()
+                    except MeshingError as err:
+                        done(c, how, err=err)
+                    else:
+                        done(c, how, max(outs, key=lambda o: _cell_score(o[0], o[1], min_dihedral)))
+                elif time.monotonic() > deadline:
+                    del busy[slot]
+                    w.close()
+                    done(c, how, err=MeshingError(f"gmsh: no result within "
+                                                  f"{60 + 0.02 * len(job[c][0]):.0f} s"))
     finally:
-        if worker is not None:
-            worker.close()
+        for w in pool:
+            if w is not None:
+                w.close()
+    extra, tets, region = [], [], []
+    n_extra = len(P)
+    for c in used_cells:
+        if why[c]:
+            notes.append(f"cell {c} ({len(job[c][0])} facets): {'; '.join(why[c])}; the next mesher instead")
+        p, t, r = res[c]
+        used = job[c][1]
+        gid = np.r_[used, n_extra + np.arange(len(p) - len(used))]
+        n_extra += len(p) - len(used)
+        extra.append(p[len(used):])
+        tets.append(gid[t])
+        region.append(r)
     return np.concatenate([P, *extra]), np.concatenate(tets), np.concatenate(region)
 
 
@@ -1214,6 +1283,7 @@ def improve(
     mesher: str = "auto",
     radius_edge: float = 1.3,
     plane_factor: float = 1.3,
+    workers: int | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[TetMesh, ImproveReport]:
     """Raise element quality without moving the geometry.
@@ -1246,6 +1316,9 @@ def improve(
     plane_factor : float, default: 1.3
         In-plane edge length as a multiple of the local slab thickness (about √2: the
         edge of a regular tet whose opposite edges lie in the two planes).
+    workers : int, optional
+        Gmsh child processes meshing cells side by side (default: up to 2, one per
+        core); the result is the same for any number.
     progress : callable, optional
         Called with the name of each step as it starts.
 
@@ -1379,7 +1452,7 @@ def improve(
         cell_volume = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
         m2 = attempt(which, lambda: _compact(*_mesh_cells(
             P, F, pairs, ncell, seeds, seed_region, cell_volume, size, maxvol, mesher,
-            radius_edge, min_dihedral, notes), mesh.region_names))
+            radius_edge, min_dihedral, notes, workers), mesh.region_names))
         if notes:
             steps[-1]["fallbacks"] = notes
         if m2 is not None:
