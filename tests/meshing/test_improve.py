@@ -144,6 +144,31 @@ def test_wedge_bound_is_the_taper_angle():
     assert rep.bound["min_wedge"] == pytest.approx(b["min_wedge"], rel=1e-6)
 
 
+def test_cap_planes_inside_a_slab_are_kept_and_refined_like_slices():
+    """A label that ends between two slices is closed by a flat cap inside the slab; its
+    plane is one of the kept planes, and re-triangulating it (not only the slices) is
+    what lifts the worst angle there above the target (7.96 deg with the slices only)."""
+    from slicefem.meshing.reconstruct import reconstruct
+
+    z = [0.0, 0.5, 1.0, 1.5]
+    o, i = _circle(1.0, 40), _circle(0.5, 30)
+    stack = ContourStack.from_arrays(z, [[o, i], [o, i], [o], [o]],
+                                     [["outer", "inner"], ["outer", "inner"], ["outer"], ["outer"]])
+    mesh = reconstruct(stack).mesh
+    uf = imp._unique_faces(mesh.tets)
+    fz = mesh.points[uf.faces][:, :, 2]
+    flat = (fz == fz[:, :1]).all(axis=1)
+    iface = (uf.t1 >= 0) & (mesh.region[uf.t0] != mesh.region[np.maximum(uf.t1, 0)])
+    caps = set(np.unique(fz[flat & iface, 0])) - set(z)
+    assert len(caps) == 1 and 0.5 < caps.pop() < 1.0  # the inner disc ends inside a slab
+    planes = imp.slice_planes(mesh, stack)
+    assert set(z) < set(planes) and len(planes) == len(z) + 1
+    out, rep = improve(mesh, stack)
+    assert rep.verification["passed"] and rep.geometry["kept"]
+    assert kept_geometry(mesh, out, planes)["kept"]
+    assert rep.after["min_dihedral"]["min"] >= 12.0, rep.summary()
+
+
 def test_refuses_a_result_that_moves_the_boundary(monkeypatch):
     mesh, stack = extruded()
 

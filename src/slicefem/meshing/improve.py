@@ -2,7 +2,8 @@
 
 What is kept (the *constraint facets*): every boundary face, every face between two
 regions, and every face lying in an input slice plane (these are interior faces, but
-they carry the exact sections). Their union never changes: points may be *added* on
+they carry the exact sections) or in the plane of a flat cap inside a slab
+(:func:`slice_planes`). Their union never changes: points may be *added* on
 them, none is moved off them, so the sections at the input slices stay exact.
 
 Steps, each accepted only when every volume stays positive, every region keeps its
@@ -10,7 +11,7 @@ volume, the kept geometry checks out and the worst shape is not worse than befor
 candidates, the best one that passes :func:`slicefem.meshing.verify.verify` (when the stack
 is given; run on the best candidates in turn, not on every one) is kept:
 
-1. **Refine the slice planes.** At each slice, the in-plane faces are re-triangulated
+1. **Refine the slice planes.** At each slice and cap plane, the in-plane faces are re-triangulated
    (Triangle, every old vertex kept, no point added on the contour / interface edges,
    ``-Y``) to triangles of about the local slab thickness (or the size field), so the
    flat slabs can hold well-shaped tets. New points lie in the plane inside the old faces.
@@ -195,19 +196,25 @@ def slice_planes(mesh: TetMesh, stack: Any = None) -> NDArray[np.float64]:
     ----------
     mesh : TetMesh
     stack : ContourStack, optional
-        Its slice heights when given; otherwise every height at which some face of the
-        mesh lies flat (a conservative superset of the input slices).
+        Its slice heights when given, and the *cap planes*: every height at which a
+        boundary or interface face of the mesh lies flat (where a region ends inside a
+        slab, the reconstruction closes it with a flat cap there; its faces are
+        re-triangulated like a slice's, which is what lets thin strips between the cap's
+        edge and a contour get well-shaped triangles). Otherwise every height at which
+        some face of the mesh lies flat (a conservative superset of the input slices).
 
     Returns
     -------
     (k,) float, sorted
     """
-    if stack is not None:
-        return np.asarray(stack.z, float)
-    f = _unique_faces(mesh.tets).faces
-    z = mesh.points[f][:, :, 2]
+    uf = _unique_faces(mesh.tets)
+    z = mesh.points[uf.faces][:, :, 2]
     flat = (z == z[:, :1]).all(axis=1)
-    return np.unique(z[flat, 0])
+    if stack is None:
+        return np.unique(z[flat, 0])
+    r0 = mesh.region[uf.t0]
+    surf = (uf.t1 < 0) | (r0 != mesh.region[np.maximum(uf.t1, 0)])
+    return np.unique(np.r_[np.asarray(stack.z, float), z[flat & surf, 0]])
 
 
 def _plane_index(points: NDArray[np.float64], faces: NDArray[np.int64], planes: NDArray[np.float64],
