@@ -18,8 +18,8 @@ is given; run on the best candidates in turn, not on every one) is kept:
 2. **Re-mesh the cells** between the constraint facets, one cell at a time (the facets
    between cells are fixed, so the cells' meshes conform): Gmsh with the Netgen optimiser
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
-   optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in a
-   child process, and a cell where it fails, crashes or runs past its time gets TetGen
+   optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in
+   child processes (two side by side on big inputs), and a cell where it fails, crashes or runs past its time gets TetGen
    ``-pYq`` with the facets kept as they are (the report lists these fallbacks). Void
    cells have no tets and are not meshed.
 3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
@@ -884,14 +884,19 @@ def _serve(r: int, w: int) -> None:
             out.send((False, f"{type(err).__name__}: {err}"[:500]))
 
 
+#: Below this many facets in all, the cells are meshed by one Gmsh process.
+PARALLEL_MIN_FACETS = 20_000
+
+
 def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvol, mesher,
                 radius_edge, min_dihedral, notes, workers=None):
     """Step 2, one cell at a time (the facets between cells are fixed, so the cells' meshes
     conform). Per cell, the first of these whose mesh has exactly the cell's facets as its
     boundary and the cell's volume: Gmsh Delaunay (the better of its mesh as generated and
     after the extra optimisation), Gmsh HXT, TetGen ``-pYq`` (``mesher`` picks which comes
-    first). Gmsh runs in ``workers`` child processes (default: up to 2, one per core), one
-    cell each at a time; TetGen in this process. The result does not depend on
+    first). Gmsh runs in ``workers`` child processes (default: up to 2, one per core, from
+    :data:`PARALLEL_MIN_FACETS` facets on), one cell each at a time; TetGen in this
+    process. The result does not depend on
     ``workers``: the cells are put together in their order. ``notes`` gets one line per
     fallback. Returns ``(points, tets, region)``: ``P`` followed by the added points."""
     from collections import deque
@@ -916,8 +921,8 @@ def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvo
     why = {c: [] for c in used_cells}
     res = {}
     todo = deque(used_cells)
-    if workers is None:
-        workers = min(2, os.cpu_count() or 1)
+    if workers is None:  # a second process costs its start (~1 s): worth it on big inputs
+        workers = min(2, os.cpu_count() or 1) if len(F) >= PARALLEL_MIN_FACETS else 1
     pool: list[_GmshWorker | None] = [None] * max(1, int(workers))
     busy: dict[int, tuple[Any, Any, float]] = {}  # pool slot -> (cell, mesher, deadline)
 
@@ -1325,7 +1330,7 @@ def improve(
         edge of a regular tet whose opposite edges lie in the two planes).
     workers : int, optional
         Gmsh child processes meshing cells side by side (default: up to 2, one per
-        core); the result is the same for any number.
+        core, on inputs with many facets); the result is the same for any number.
     progress : callable, optional
         Called with the name of each step as it starts.
 
