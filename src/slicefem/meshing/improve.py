@@ -19,9 +19,9 @@ is given; run on the best candidates in turn, not on every one) is kept:
    between cells are fixed, so the cells' meshes conform): Gmsh with the Netgen optimiser
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
    optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in
-   child processes (two side by side on big inputs), and a cell where it fails, crashes or runs past its time gets TetGen
-   ``-pYq`` with the facets kept as they are (the report lists these fallbacks). Void
-   cells have no tets and are not meshed.
+   child processes (two side by side on big inputs), and a cell where it fails, crashes
+   or runs past its time gets TetGen ``-pYq`` with the facets kept as they are (the
+   report lists these fallbacks). Void cells have no tets and are not meshed.
 3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
    is kept only where the worst dihedral angle of the vertex star gets better; then the
    movable vertices of the poor tets are each placed where their star's worst angle is
