@@ -583,6 +583,7 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
 
     an_rl, an_ru = anchors(rings, "a"), anchors(rings, "b")
     mids = MidFaces(kb, vb, faces)
+    del faces  # its keys, order and neighbours (12 ints per parent) are not needed now
     own2 = np.concatenate([c1b, c2b], axis=1)
     blk2 = np.concatenate([bb, bb], axis=1)
     an_fl, an_fu = anchors(fans_l, "ab"), anchors(fans_u, "ab")
