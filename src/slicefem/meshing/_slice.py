@@ -47,6 +47,13 @@ MIN_ANGLE = 25
 #: ``GRADE_BAND`` times the current spacing, at most ``GRADE_LEVELS`` times.
 GRADE_BAND = 2.0
 GRADE_LEVELS = 4
+#: More than ``HULL_MARGIN`` spacings outside the convex hull of the contours of a slice
+#: and of its neighbour slices (the far exterior: no region of the slab lies there, its
+#: tets are removed) the grid starts at level ``EXTERIOR_LEVEL``: its points only cut the
+#: hulls' long Voronoi edges. (Without the margin the surface tets next to convex
+#: contours change, and random two-label stacks fail verification 10 times as often.)
+EXTERIOR_LEVEL = 3
+HULL_MARGIN = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,13 +108,23 @@ def _frame(stack: ContourStack, k: int, spacing: float) -> NDArray[np.float64]:
     return centre + radius * np.c_[np.cos(t), np.sin(t)]
 
 
+def _near_hull(stack: ContourStack, k: int, margin: float) -> shapely.Polygon:
+    """Convex hull of the contour vertices of slice ``k`` and of its neighbour slices,
+    grown by ``margin``."""
+    near = stack.slices[max(k - 1, 0):k + 2]
+    pts = shapely.MultiPoint(np.concatenate([lp for sl in near for lp in sl.loops]))
+    return pts.convex_hull.buffer(margin)
+
+
 def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
-                 tree: cKDTree | None = None) -> NDArray[np.float64]:
+                 tree: cKDTree | None = None,
+                 hull: shapely.Polygon | None = None) -> NDArray[np.float64]:
     """Graded, jittered hexagonal grids of Steiner points (regions, holes, gaps and the
     exterior alike, inside the frame): spacing ``spacing`` up to ``GRADE_BAND * spacing``
     from the contours, then doubling each time the distance doubles, at most
     ``GRADE_LEVELS`` times; none closer than half its spacing to a contour, to the
-    frame or to a point of a finer grid. The number of Steiner points is then of the
+    frame or to a point of a finer grid, and outside ``hull`` (if given) none finer
+    than level ``EXTERIOR_LEVEL``. The number of Steiner points is then of the
     order of the contour points (times the levels), not of the area over
     ``spacing**2``. Rotated, shifted and jittered per slice so that no xy position
     repeats from slice to slice. ``tree``: :func:`_contour_tree` of ``sl`` at
@@ -141,6 +158,8 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
         d, _ = tree.query(g, k=1, distance_upper_bound=d_max)
         g = g[(d >= d_min) & (d < d_max)]
         g = g[shapely.distance(shapely.points(g), frame_ring) >= 0.5 * step]
+        if hull is not None and level < EXTERIOR_LEVEL:
+            g = g[shapely.contains_xy(hull, g[:, 0], g[:, 1])]
         if kept and len(g):
             near, _ = cKDTree(np.concatenate(kept)).query(g, k=1,
                                                           distance_upper_bound=0.25 * step)
@@ -380,7 +399,9 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
     frames = [_frame(stack, k, spacing[k]) for k in range(stack.n_slices)]
     # one contour tree and one grid per slice, shared by both passes
     trees = [_contour_tree(sl, spacing[k]) for k, sl in enumerate(stack.slices)]
-    grids = [np.empty((0, 2)) if quality else _grid_points(sl, frames[k], spacing[k], k, trees[k])
+    grids = [np.empty((0, 2)) if quality else
+             _grid_points(sl, frames[k], spacing[k], k, trees[k],
+                          _near_hull(stack, k, HULL_MARGIN * spacing[k]))
              for k, sl in enumerate(stack.slices)]
     first = [_triangulate(sl, frames[k], np.empty((0, 2)), grids[k], spacing[k], k, quality)
              for k, sl in enumerate(stack.slices)]
