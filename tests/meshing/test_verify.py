@@ -536,7 +536,7 @@ def test_duplicate_tet_fails_p1_and_p2_with_faces_in_three_tets(cylinder, monkey
                                atol=1e-12)
     assert not rep["P2"].passed and f2["n_faces_in_3_or_more_tets"] == 4
     assert f2["n_surface_faces"] == verify(mesh, stack)["P2"].figures["n_surface_faces"]
-    # faces sorted by ranges of their smallest vertex (as for large meshes): the same report
+    # faces bucketed by ranges of their smallest vertex (as for large meshes): the same report
     import sys
 
     monkeypatch.setattr(sys.modules["slicefem.meshing.verify"], "FACE_CHUNK", 64)
@@ -571,16 +571,48 @@ def test_row_codes_of_huge_point_counts_give_the_same_report(cylinder, monkeypat
 
 
 def test_face_keys_need_no_cube_of_the_point_count():
-    from slicefem.meshing.verify import TET_FACES, _face_runs_nb, _sorted_faces_nb
+    from slicefem.meshing.verify import TET_FACES, _face_table_nb
 
     # two tets sharing a face, with vertex ids near 2**31: n**3 overflows int64, n**2 not
+    # (and the counting buckets start from the smallest id: no 2**31 of them)
     big = 2**31 - 10
     tets = np.array([[big, big + 1, big + 2, big + 3], [big + 1, big, big + 2, big + 4]])
-    order, start, srest, par = _sorted_faces_nb(tets, TET_FACES, big + 5, np.empty(0, np.int32))
-    assert len(start) == 6                      # counting buckets from the smallest id only
-    sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(order, start, srest, par)
-    assert nf == 7 and len(one) == 6 and len(ostart) == 0
+    sa, sb, same, one, oslots, opar, ostart, ocount, nf = _face_table_nb(
+        tets, TET_FACES, big + 5, np.empty(0, np.int32), 1 << 25)
+    assert nf == 7 and len(one) == 6 and len(ostart) == len(oslots) == 0
     assert sorted([sa[0] // 4, sb[0] // 4]) == [0, 1] and not same[0]   # opposite sides
+
+
+def test_face_table_equals_a_sort_of_all_faces(rng):
+    from slicefem.meshing.verify import TET_FACES, _face_table_nb
+
+    # random tets over few points: faces in 1, 2 and 3+ tets, both orientations
+    tets = np.array([rng.choice(12, 4, replace=False) for _ in range(300)])
+    f = tets[:, TET_FACES].reshape(-1, 3)
+    key = np.sort(f, axis=1)
+    order = np.lexsort(key.T[::-1])                     # stable: slots ascending per face
+    _, first, cnt = np.unique(key[order], axis=0, return_index=True, return_counts=True)
+    # parity of the permutation sorting each face
+    par = ((f[:, 0] > f[:, 1]).astype(int) + (f[:, 0] > f[:, 2]) + (f[:, 1] > f[:, 2])) % 2
+    for chunk in (1 << 25, 50, 1):    # by ranges of the smallest vertex: the same faces
+        _check_face_table(_face_table_nb(tets, TET_FACES, 12, np.empty(0, np.int64), chunk),
+                          order, first, cnt, par)
+
+
+def _check_face_table(got, order, first, cnt, par):
+    sa, sb, same, one, oslots, opar, ostart, ocount, nf = got
+    assert nf == len(cnt)
+    two, many = first[cnt == 2], first[cnt >= 3]
+    np.testing.assert_array_equal(one, order[first[cnt == 1]])
+    np.testing.assert_array_equal(sa, order[two])
+    np.testing.assert_array_equal(sb, order[two + 1])
+    np.testing.assert_array_equal(same, par[order[two]] == par[order[two + 1]])
+    np.testing.assert_array_equal(ocount, cnt[cnt >= 3])
+    np.testing.assert_array_equal(ostart, np.cumsum(ocount) - ocount)
+    ref = np.concatenate([order[s:s + c] for s, c in zip(many, ocount)])
+    np.testing.assert_array_equal(oslots, ref)
+    np.testing.assert_array_equal(opar, par[ref])
+    assert len(one) and len(sa) and len(ostart)
 
 
 def test_nearest_segment_distances_equal_geos(rng):

@@ -240,112 +240,142 @@ def _face_key_nb(tets, faces, t, f, n):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _sorted_faces_nb(tets, faces, n, like, v0=-1, v1=-1, par=None):  # noqa: ANN001, ANN202
-    """The face slots ``4 t + f`` stably sorted by (smallest vertex, code of the other two):
-    a counting sort on the smallest vertex (mesh order keeps it local), then each run
-    sorted by the code; the keys are computed in each pass, never stored unsorted.
-    Only the faces whose smallest vertex lies in ``[v0, v1)`` when given (default: all).
-    Returns the order (slots of ``like``'s dtype), where each smallest-vertex value (from
-    ``v0``, default the smallest in ``tets``) starts in it, the codes in that order, and
-    each slot's permutation parity (written into ``par`` when given, for the slots of the
-    range only)."""
-    m = tets.shape[0]
-    if v0 < 0:
-        v0 = tets.min() if m else 0
-        v1 = (tets.max() + 1) if m else 0
-    n_lead = max(v1 - v0, 0)
-    start = np.zeros(n_lead + 1, np.int64)
-    if par is None:
-        par = np.empty(4 * m, np.int8)
-    for t in range(m):
-        for f in range(4):
-            a, _, p = _face_key_nb(tets, faces, t, f, n)
-            if v0 <= a < v1:
-                start[a - v0 + 1] += 1
-                par[4 * t + f] = p
-    for b in range(n_lead):
-        start[b + 1] += start[b]
-    k = start[n_lead]
-    pos = start[:-1].copy()
-    order = np.empty(k, like.dtype)
-    sc = np.empty(k, np.int64)
-    for t in range(m):
-        for f in range(4):
-            a, r, _ = _face_key_nb(tets, faces, t, f, n)
-            if v0 <= a < v1:
-                q = pos[a - v0]
-                order[q] = 4 * t + f
-                sc[q] = r
-                pos[a - v0] = q + 1
-    for b in range(n_lead):
-        s, e = start[b], start[b + 1]
-        if e - s <= 1:
-            continue
-        if e - s <= 24:  # insertion sort
-            for i in range(s + 1, e):
-                v, c = order[i], sc[i]
-                j = i - 1
-                while j >= s and sc[j] > c:
-                    order[j + 1], sc[j + 1] = order[j], sc[j]
-                    j -= 1
-                order[j + 1], sc[j + 1] = v, c
-        else:
-            o = np.argsort(sc[s:e], kind="mergesort")
-            order[s:e] = order[s:e][o]
-            sc[s:e] = sc[s:e][o]
-    return order, start, sc, par
+def _pack_shift(largest, n_keys):  # noqa: ANN001, ANN202
+    """Bits for a rank below ``n_keys`` packed under a key below ``largest`` in one int64
+    (-1 when they do not fit)."""
+    sh = 1
+    while (np.int64(1) << sh) < n_keys:
+        sh += 1
+    return sh if float(largest) * float(np.int64(1) << sh) < 2.0**62 else -1
 
 
 @numba.njit(cache=True, nogil=True)
-def _lead_counts_nb(tets, faces, n):  # noqa: ANN001, ANN202
-    """Number of face slots per smallest vertex, ``(n,)``."""
-    out = np.zeros(n, np.int64)
-    for t in range(tets.shape[0]):
-        for f in range(4):
-            out[_face_key_nb(tets, faces, t, f, n)[0]] += 1
-    return out
+def _stable_order_nb(code, k, perm, work, sh):  # noqa: ANN001, ANN202
+    """``perm[:k]``: the stable argsort of ``code[:k]`` (insertion sort for short runs, else
+    an in-place sort of the keys packed as ``code << sh | rank`` in ``work``, or a merge
+    sort when ``sh < 0``)."""
+    if k <= 16:
+        for i in range(k):
+            c = code[i]
+            j = i - 1
+            while j >= 0 and code[perm[j]] > c:
+                perm[j + 1] = perm[j]
+                j -= 1
+            perm[j + 1] = i
+    elif sh >= 0:
+        mask = (np.int64(1) << sh) - 1
+        for i in range(k):
+            work[i] = (code[i] << sh) | i
+        work[:k].sort()
+        for i in range(k):
+            perm[i] = work[i] & mask
+    else:
+        perm[:k] = np.argsort(code[:k], kind="mergesort")
 
 
-#: Face slots sorted in one pass at most; a larger mesh is sorted by ranges of the faces'
-#: smallest vertex, one pass over the tets per range (bounds the sort's 12 bytes a slot).
+#: Face slots bucketed in one pass at most: a larger mesh is bucketed by ranges of the
+#: faces' smallest vertex, one pass over the tets per range (bounds the 12 bytes a slot).
 FACE_CHUNK = 1 << 25
 
 
-def _faces(tets: NDArray[np.int64], n: int):  # noqa: ANN202
-    """The faces of the mesh (:func:`_face_runs_nb` on the slots sorted by
-    :func:`_sorted_faces_nb`), at most :data:`FACE_CHUNK` slots sorted at a time: the same
-    arrays as one sort of all. Returns ``(sa, sb, same, one, oslots, ostart, ocount, nf,
-    par)``: the slots of the faces in 3 or more tets are ``oslots[ostart[g]:ostart[g] +
-    ocount[g]]`` (sorted order), ``par`` each slot's permutation parity."""
-    m = len(tets)
-    like = np.empty(0, _slot_dtype(4 * m))
-    ranges = [(-1, -1)]
-    if 4 * m > FACE_CHUNK:
-        cum = np.cumsum(_lead_counts_nb(tets, TET_FACES, n))
-        cuts = np.searchsorted(cum, np.arange(1, cum[-1] // FACE_CHUNK + 1) * FACE_CHUNK,
-                               side="right")
-        bounds = np.unique(np.r_[0, cuts, n])
-        ranges = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
-    par = np.empty(4 * m, np.int8)
-    parts = []
-    for v0, v1 in ranges:
-        order, start, sc, _ = _sorted_faces_nb(tets, TET_FACES, n, like, v0, v1, par)
-        sa, sb, same, one, ostart, ocount, nf = _face_runs_nb(order, start, sc, par)
-        del start, sc
-        og = [order[a:a + c] for a, c in zip(ostart.tolist(), ocount.tolist())]
-        parts.append((sa, sb, same, one, og, ocount, nf))
-        del order
-    if len(parts) == 1:
-        sa, sb, same, one, og, ocount, nf = parts[0]
-    else:
-        sa, sb, same, one = (np.concatenate([p[i] for p in parts]) for i in range(4))
-        og = [g for p in parts for g in p[4]]
-        ocount = np.concatenate([p[5] for p in parts])
-        nf = sum(p[6] for p in parts)
-    del parts
-    oslots = np.concatenate([like] + og)
+@numba.njit(cache=True, nogil=True)
+def _face_table_nb(tets, faces, n, like, chunk):  # noqa: ANN001, ANN202
+    """The faces of the mesh: the face slots ``4 t + f`` bucketed by their smallest vertex
+    (a counting sort from the smallest vertex in ``tets``; mesh order keeps it local; at
+    most ``chunk`` slots at a time, by ranges of that vertex), each bucket sorted stably by
+    the code of the other two, then the runs of equal faces. Returns the slot pairs of the
+    faces in 2 tets (``sa``, ``sb``) with whether they lie on the same side (same
+    permutation parity), the slots of the faces in 1 tet, the slots of the faces in 3 or
+    more tets (``oslots``, group ``g`` at ``ostart[g]:ostart[g] + ocount[g]``, sorted
+    order) with their parities, and the number of faces. Slots have ``like``'s dtype."""
+    m = tets.shape[0]
+    v0 = tets.min() if m else 0
+    n_lead = (tets.max() + 1 - v0) if m else 0
+    start = np.zeros(n_lead + 1, np.int64)
+    for t in range(m):
+        for f in range(4):
+            start[_face_key_nb(tets, faces, t, f, n)[0] - v0 + 1] += 1
+    big = 0
+    for b in range(n_lead):
+        big = max(big, start[b + 1])
+        start[b + 1] += start[b]
+    cap = max(chunk, big)
+    order = np.empty(min(4 * m, cap), like.dtype)
+    sc = np.empty(min(4 * m, cap), np.int64)          # code * 2 + parity
+    tc = np.empty(big, np.int64)
+    perm = np.empty(big, np.int64)
+    work = np.empty(big, np.int64)
+    sh = _pack_shift(float(n) * float(n), big)
+    # upper bounds: each pair takes 2 slots (untouched memory costs nothing)
+    sa = np.empty(2 * m, like.dtype)
+    sb = np.empty(2 * m, like.dtype)
+    same = np.empty(2 * m, np.bool_)
+    one = np.empty(4 * m, like.dtype)
+    oslots = np.empty(16, like.dtype)
+    opar = np.empty(16, np.int8)
+    ocount = np.empty(16, np.int64)
+    n2, n1, n3, n3s = 0, 0, 0, 0
+    b0 = 0
+    while b0 < n_lead:
+        b1 = b0 + 1                                   # the range [b0, b1) of buckets
+        while b1 < n_lead and start[b1 + 1] - start[b0] <= cap:
+            b1 += 1
+        base = start[b0]
+        pos = start[b0:b1].copy()
+        for t in range(m):
+            for f in range(4):
+                a, c, p = _face_key_nb(tets, faces, t, f, n)
+                a -= v0
+                if b0 <= a < b1:
+                    q = pos[a - b0] - base
+                    order[q] = 4 * t + f
+                    sc[q] = 2 * c + p
+                    pos[a - b0] += 1
+        for b in range(b0, b1):
+            s, e = start[b] - base, start[b + 1] - base
+            k = e - s
+            if k > 1:
+                for i in range(k):
+                    tc[i] = sc[s + i] >> 1
+                _stable_order_nb(tc, k, perm, work, sh)
+                for i in range(k):
+                    work[i] = order[s + perm[i]]
+                for i in range(k):
+                    order[s + i] = work[i]
+                for i in range(k):
+                    work[i] = sc[s + perm[i]]
+                for i in range(k):
+                    sc[s + i] = work[i]
+            i = s
+            while i < e:
+                j = i + 1
+                while j < e and sc[j] >> 1 == sc[i] >> 1:
+                    j += 1
+                if j - i == 1:
+                    one[n1] = order[i]
+                    n1 += 1
+                elif j - i == 2:
+                    sa[n2], sb[n2] = order[i], order[i + 1]
+                    same[n2] = (sc[i] & 1) == (sc[i + 1] & 1)
+                    n2 += 1
+                else:
+                    if n3 == len(ocount):
+                        ocount = np.concatenate((ocount, np.empty(n3, np.int64)))
+                    while n3s + j - i > len(oslots):
+                        oslots = np.concatenate((oslots, np.empty(len(oslots), like.dtype)))
+                        opar = np.concatenate((opar, np.empty(len(opar), np.int8)))
+                    for q in range(i, j):
+                        oslots[n3s] = order[q]
+                        opar[n3s] = sc[q] & 1
+                        n3s += 1
+                    ocount[n3] = j - i
+                    n3 += 1
+                i = j
+        b0 = b1
+    ocount = ocount[:n3].copy()
     ostart = np.cumsum(ocount) - ocount
-    return sa, sb, same, one, oslots, ostart, ocount, nf, par
+    return (sa[:n2].copy(), sb[:n2].copy(), same[:n2].copy(), one[:n1].copy(),
+            oslots[:n3s].copy(), opar[:n3s].copy(), ostart, ocount, n1 + n2 + n3)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -388,22 +418,47 @@ def _plane_face_slots_nb(tets, faces, ps):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
-def _straddled_nb(z, tets, zs, atol):  # noqa: ANN001, ANN202
-    """For each tet, the slice indices ``[lo, hi)`` whose plane passes strictly through it
+def _slice_range_nb(z, tets, zs, atol, t):  # noqa: ANN001, ANN202
+    """The slice indices ``[lo, hi)`` whose plane passes strictly through tet ``t``
     (``searchsorted`` of its z range shrunk by ``atol``)."""
-    m = tets.shape[0]
-    lo = np.empty(m, np.int64)
-    hi = np.empty(m, np.int64)
-    for t in range(m):
-        a = z[tets[t, 0]]
-        b = a
-        for j in range(1, 4):
-            v = z[tets[t, j]]
-            a = min(a, v)
-            b = max(b, v)
-        lo[t] = np.searchsorted(zs, a + atol, side="right")
-        hi[t] = max(np.searchsorted(zs, b - atol, side="left"), lo[t])
-    return lo, hi
+    a = z[tets[t, 0]]
+    b = a
+    for j in range(1, 4):
+        v = z[tets[t, j]]
+        a = min(a, v)
+        b = max(b, v)
+    lo = np.searchsorted(zs, a + atol, side="right")
+    return lo, max(np.searchsorted(zs, b - atol, side="left"), lo)
+
+
+@numba.njit(cache=True, nogil=True)
+def _straddled_nb(z, tets, zs, atol):  # noqa: ANN001, ANN202
+    """The (tet, slice) pairs where the slice plane passes strictly through the tet, by
+    tet then slice."""
+    k = 0
+    for t in range(tets.shape[0]):
+        lo, hi = _slice_range_nb(z, tets, zs, atol, t)
+        k += hi - lo
+    tid = np.empty(k, np.int64)
+    sid = np.empty(k, np.int64)
+    k = 0
+    for t in range(tets.shape[0]):
+        lo, hi = _slice_range_nb(z, tets, zs, atol, t)
+        for s in range(lo, hi):
+            tid[k] = t
+            sid[k] = s
+            k += 1
+    return tid, sid
+
+
+@numba.njit(cache=True, nogil=True)
+def _used_nb(tets, n):  # noqa: ANN001, ANN202
+    """Whether each of the ``n`` points is a vertex of some tet."""
+    used = np.zeros(n, np.bool_)
+    for t in range(tets.shape[0]):
+        for j in range(4):
+            used[tets[t, j]] = True
+    return used
 
 
 @numba.njit(cache=True, nogil=True)
@@ -485,44 +540,6 @@ def _order_stats_nb(x, k0, k1):  # noqa: ANN001, ANN202
             j += 1
     sel.sort()
     return sel[k0 - base], sel[k1 - base]
-
-
-@numba.njit(cache=True, nogil=True)
-def _face_runs_nb(order, start, srest, par):  # noqa: ANN001, ANN202
-    """The faces from the face slots sorted by :func:`_sorted_faces_nb` (``order``, ``start``,
-    sorted ``srest``): slot pairs of the faces in 2 tets with whether they lie on the same
-    side (same permutation parity), the slots of the faces in 1 tet, the (start, length)
-    in ``order`` of faces in 3 or more, and the number of faces."""
-    counts = np.zeros(4, np.int64)
-    for p in range(2):
-        if p == 1:
-            sa = np.empty(counts[2], order.dtype)
-            sb = np.empty(counts[2], order.dtype)
-            same = np.empty(counts[2], np.bool_)
-            one = np.empty(counts[1], order.dtype)
-            ostart = np.empty(counts[3], np.int64)
-            ocount = np.empty(counts[3], np.int64)
-            nf = counts[1] + counts[2] + counts[3]
-            counts[:] = 0
-        for g in range(len(start) - 1):
-            i, e = start[g], start[g + 1]
-            while i < e:
-                j = i + 1
-                while j < e and srest[j] == srest[i]:
-                    j += 1
-                c = min(j - i, 3)
-                if p == 1:
-                    q = counts[c]
-                    if c == 1:
-                        one[q] = order[i]
-                    elif c == 2:
-                        a, b = order[i], order[i + 1]
-                        sa[q], sb[q], same[q] = a, b, par[a] == par[b]
-                    else:
-                        ostart[q], ocount[q] = i, j - i
-                counts[c] += 1
-                i = j
-    return sa, sb, same, one, ostart, ocount, nf
 
 
 @numba.njit(cache=True, nogil=True)
@@ -674,21 +691,22 @@ def _edge_table_nb(tets, edges, cand, n, like):  # noqa: ANN001, ANN202
                 j += 1
     eid = np.empty(k, like.dtype)
     other = np.empty(k, like.dtype)
+    big = 0
+    for v in range(n):
+        big = max(big, start[v + 1] - start[v])
+    tb = np.empty(big, np.int64)
+    ti = np.empty(big, like.dtype)
+    perm = np.empty(big, np.int64)
+    work = np.empty(big, np.int64)
+    sh = _pack_shift(n, big)
     ne = 0
     for v in range(n):
         s, e = start[v], start[v + 1]
-        if e - s > 64:
-            o = np.argsort(bb[s:e])
-            bb[s:e] = bb[s:e][o]
-            ii[s:e] = ii[s:e][o]
-        else:  # insertion sort
-            for i in range(s + 1, e):
-                x, y = bb[i], ii[i]
-                q = i - 1
-                while q >= s and bb[q] > x:
-                    bb[q + 1], ii[q + 1] = bb[q], ii[q]
-                    q -= 1
-                bb[q + 1], ii[q + 1] = x, y
+        for i in range(s, e):
+            tb[i - s], ti[i - s] = bb[i], ii[i]
+        _stable_order_nb(tb, e - s, perm, work, sh)
+        for i in range(e - s):
+            bb[s + i], ii[s + i] = tb[perm[i]], ti[perm[i]]
         start[v] = ne                 # start[v + 1] is read before it is overwritten
         for i in range(s, e):
             if i == s or bb[i] != bb[i - 1]:
@@ -1159,9 +1177,9 @@ def _point_slice(z: NDArray[np.float64], zs: NDArray[np.float64], atol: float) -
     return np.where(np.abs(z - zs[near]) <= atol, near, -1).astype(np.int64)
 
 
-def _straddled_range(pts: NDArray[np.float64], tets: NDArray[np.int64], zs: NDArray[np.float64],
-                     atol: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """For each tet, the slice indices ``[lo, hi)`` whose plane passes strictly through it."""
+def _straddled(pts: NDArray[np.float64], tets: NDArray[np.int64], zs: NDArray[np.float64],
+               atol: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The (tet, slice) pairs where the slice plane passes strictly through the tet."""
     return _straddled_nb(np.ascontiguousarray(pts[:, 2], np.float64),
                          np.ascontiguousarray(tets, np.int64),
                          np.ascontiguousarray(zs, np.float64), float(atol))
@@ -1274,7 +1292,8 @@ def slice_sections(mesh: TetMesh, stack: ContourStack, *, atol: float | None = N
 
 
 def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
-    """All section triangles: (tri xy, region, slice, in_plane_face_flag, duplicate_claims)."""
+    """All section triangles: (tri xy, region, slice, in-plane face rows, face slots
+    claimed by two regions, the tets a slice plane passes through)."""
     tets = np.ascontiguousarray(tets, np.int64)
     ps = _point_slice(pts[:, 2], zs, atol)
     # In-plane faces (all 3 vertices on the same plane), once per (face, region).
@@ -1297,15 +1316,12 @@ def _section_triangles(pts, tets, region, zs, atol):  # noqa: ANN001, ANN202
     tri_in = pts[fv][:, :, :2]
     sl_in = ps[fv[:, 0]]
     # Tets crossing planes.
-    lo, hi = _straddled_range(pts, tets, zs, atol)
-    n = hi - lo
-    tid = np.repeat(np.arange(len(tets)), n)
-    sid = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)).astype(np.int64)
+    tid, sid = _straddled(pts, tets, zs, atol)
     tri_x, tet_x, sl_x = _crossing_triangles(pts, tets, tid, sid, zs, atol)
     tri = np.concatenate([tri_in, tri_x]) if len(tri_x) else tri_in
     reg = np.r_[reg_s, region[tet_x].astype(np.int64)]
     sl = np.r_[sl_in, sl_x].astype(np.int64)
-    return tri, reg, sl, fv, dup, (lo, hi)
+    return tri, reg, sl, fv, dup, np.unique(tid)
 
 
 def _odd_edges(faces: NDArray[np.int64], pts: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -1464,17 +1480,17 @@ def verify(
     # ---- faces first (their sort is the largest temporary; the per-tet angles come after)
     t1 = time.perf_counter()
     # faces: the slots sorted by (smallest vertex, other two); runs of equal keys
-    sa, sb, same_side, bslots, oslots, ostart, ocount, nf, fpar = _faces(tets, max(n, 1))
+    sa, sb, same_side, bslots, oslots, opar, ostart, ocount, nf = _face_table_nb(
+        tets, TET_FACES, max(n, 1), np.empty(0, _slot_dtype(4 * m)), FACE_CHUNK)
     # duplicate tets: face neighbours on the same side with the same vertices (pairs in
     # groups of 3 or more faces too: consecutive slots of each group)
     pa_, pb_ = sa[same_side], sb[same_side]
     if len(ostart):
         ga = np.concatenate([s + np.arange(c - 1) for s, c in zip(ostart[:100000],
                                                                  ocount[:100000])])
-        oa, ob = oslots[ga], oslots[ga + 1]
-        ss = fpar[oa] == fpar[ob]
-        pa_, pb_ = np.r_[pa_, oa[ss]], np.r_[pb_, ob[ss]]
-    del fpar
+        ss = opar[ga] == opar[ga + 1]
+        pa_, pb_ = np.r_[pa_, oslots[ga][ss]], np.r_[pb_, oslots[ga + 1][ss]]
+    del opar
     pa_, pb_ = pa_ // 4, pb_ // 4
     same_t = (_sort_rows(tets[pa_]) == _sort_rows(tets[pb_])).all(axis=1)
     dup_t = np.unique(np.r_[pa_[same_t], pb_[same_t]])
@@ -1483,7 +1499,7 @@ def verify(
     bfaces = _face_rows(tets, bslots)
     bowner = bslots // 4
     # duplicate coordinates
-    used = np.flatnonzero(np.bincount(tets.ravel(), minlength=n) > 0)
+    used = np.flatnonzero(_used_nb(tets, n))
     pu = pts[used]
     po = np.lexsort(pu.T[::-1])
     same_pt = (pu[po][1:] == pu[po][:-1]).all(axis=1)
@@ -1537,7 +1553,7 @@ def verify(
 
     # ---- P3, P4, P12: sections
     if stack is not None:
-        p3, p4, p12, (lo, hi) = _check_sections(pts, tets, region, stack, centre, bfaces,
+        p3, p4, p12, strad = _check_sections(pts, tets, region, stack, centre, bfaces,
                                                 bowner, atol, patol, rtol, allow_terraces)
         props["P3"], props["P4"] = p3, p4
     times["P3 P4 P12 sections"] = time.perf_counter() - t1
@@ -1587,8 +1603,6 @@ def verify(
 
     # ---- P11 no straddling (the slice ranges of the tets from the sections)
     if stack is not None:
-        strad = np.flatnonzero(hi > lo)
-        del lo, hi
         fig = {"n_straddling": len(strad), "fraction": len(strad) / max(m, 1)}
         ok = len(strad) == 0
         msg = ("every tet lies within one slab" if ok else
