@@ -913,6 +913,18 @@ def _cos_dihedral_nb(n, ef, k):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, nogil=True)
+def _add_nb(tot, cnt, rtot, rcnt, key, x, rk, r):  # noqa: ANN001, ANN202, PLR0913
+    """Add ``x`` to the sum and count of ``key`` and, with regions (``rk`` > 0), of
+    ``(key, r)``."""
+    tot[key] += x
+    cnt[key] += 1
+    if rk:
+        key = key * rk + r
+        rtot[key] += x
+        rcnt[key] += 1
+
+
+@numba.njit(cache=True, nogil=True)
 def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound,  # noqa: ANN001, ANN202
                         edges, cand, eid, n_edges, med_lo, med_hi, cap):  # noqa: ANN001
     """Per tet: float orientation det; the tets whose det is within ``cbound`` times
@@ -970,23 +982,11 @@ def _geometry_kernel_nb(pts, tets, ef, ve, region, rmul, cbound,  # noqa: ANN001
             else:  # NaN
                 n_odd += 1
             if cand[tets[t, edges[k, 0]]] and cand[tets[t, edges[k, 1]]]:
-                e = eid[j]
+                _add_nb(etot, ecnt, retot, recnt, eid[j], x, rk, region[t])
                 j += 1
-                etot[e] += x
-                ecnt[e] += 1
-                if rk:
-                    e = e * rk + region[t]
-                    retot[e] += x
-                    recnt[e] += 1
         for v in range(4):
             sv = dih[ve[v, 0]] + dih[ve[v, 1]] + dih[ve[v, 2]] - np.pi
-            key = tets[t, v]
-            tot[key] += sv
-            cnt[key] += 1
-            if rk:
-                key = key * rk + region[t]
-                rtot[key] += sv
-                rcnt[key] += 1
+            _add_nb(tot, cnt, rtot, rcnt, tets[t, v], sv, rk, region[t])
     med = (n_below, n_eq_lo, n_eq_hi, n_mid, mid[:min(n_mid, cap)].copy())
     return (det, unsure[:n_unsure].copy(), lo, hi, n_odd, med, tot, cnt, rtot, rcnt,
             etot, ecnt, retot, recnt)
