@@ -265,12 +265,14 @@ def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
             np.array([1]), None, 1)
     w = imp._GmshWorker()
     try:
-        outs = w.call(args, timeout=120)
+        w.submit(args)
+        outs = w.result()
         assert len(outs) == 2 and len(outs[0][1]) > 0
         w.proc.kill()
         w.proc.wait()
         with pytest.raises(imp.MeshingError, match="died"):
-            w.call(args, timeout=120)
+            w.submit(args)
+            w.result()
         assert not w.alive
     finally:
         w.close()

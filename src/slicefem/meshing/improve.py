@@ -840,14 +840,6 @@ class _GmshWorker:
             raise MeshingError(res)
         return res
 
-    def call(self, args: tuple, timeout: float) -> Any:
-        """``_mesh_gmsh(*args)`` in the child; MeshingError on failure, crash or timeout."""
-        self.submit(args)
-        if not self.out.poll(timeout):
-            self.close()
-            raise MeshingError(f"gmsh: no result within {timeout:.0f} s")
-        return self.result()
-
     def close(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
