@@ -4,6 +4,8 @@ Inputs
   * ``slicefem.cases.nested_random_stack(seed, inner, labels)`` for every seed in
     ``--seeds A B`` (default 0 200), ``inner`` in scaled / rotated / shifted and 2 or 3
     labels (6 stacks per seed), each verified for P1–P12, one component and genus 0;
+  * ``slicefem.cases.two_label_stack(seed)`` for the same seeds (small rough two-label
+    stacks, the inner label sometimes alone), verified the same way;
   * every case of ``slicefem.cases.CASES`` with its expected topology;
   * the phantoms at their default stacks (one component; genus 1 for the tube and the
     tori, else 0).
@@ -18,7 +20,7 @@ group and a table of the failures (which stack, which properties), and prints it
 ``--quick`` (what ``slicefem bench`` runs by default): seeds 0-19 and
 ``stability_quick.md``.
 
-Run ``.venv/bin/python benchmarks/bench_stability.py`` (the full sweep, 1,200 random
+Run ``.venv/bin/python benchmarks/bench_stability.py`` (the full sweep, 1,400 random
 stacks, a few minutes on 2 cores) or ``--seeds 0 20 --no-cases`` for a quick look.
 """
 
@@ -50,6 +52,7 @@ def jobs(seeds: range, cases: bool, phantoms: bool) -> list[tuple]:
     """``(group, name, build args)`` of every stack of the sweep, in a fixed order."""
     out = [("random", f"{seed},{inner},{labels}", (seed, inner, labels))
            for labels in LABELS for inner in INNERS for seed in seeds]
+    out += [("two_label", str(seed), (seed,)) for seed in seeds]
     if cases:
         from slicefem.cases import CASES
 
@@ -65,6 +68,10 @@ def _stack_and_topology(group: str, args: tuple):  # noqa: ANN202
 
         seed, inner, labels = args
         return nested_random_stack(seed, inner, labels), 1, 0
+    if group == "two_label":
+        from slicefem.cases import two_label_stack
+
+        return two_label_stack(args[0]), 1, 0
     if group == "case":
         from slicefem.cases import CASES
 
@@ -192,8 +199,9 @@ def report(tasks: list[tuple], results: dict[int, dict], seeds: range, wall: flo
           f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores, "
           f"{workers} workers, per-stack timeout {timeout:g} s, {wall:.0f} s in all. Random "
           f"stacks: `nested_random_stack(seed, inner, labels)` for seeds {seeds.start}–"
-          f"{seeds.stop - 1}, verified for P1–P12, one component, genus 0; cases with their "
-          "expected topology; phantoms at their default stacks.", "",
+          f"{seeds.stop - 1} and `two_label_stack(seed)` for the same seeds, verified for P1–P12, "
+          "one component, genus 0; cases with their expected topology; phantoms at their "
+          "default stacks.", "",
           f"**{len(tasks)} stacks, {len(fails)} failures.**", "",
           "| group | stacks | failures | tets in all | seconds in all (sum over workers) |",
           "|---|---|---|---|---|"]
@@ -215,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", nargs=2, type=int, default=None, metavar=("A", "B"),
                     help="random seeds A..B-1 (default 0 200; with --quick 0 20)")
-    ap.add_argument("--quick", action="store_true", help="seeds 0-19 only (120 random stacks)")
+    ap.add_argument("--quick", action="store_true", help="seeds 0-19 only (140 random stacks)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per stack")
     ap.add_argument("--no-cases", action="store_true", help="skip the CASES suite")

@@ -64,7 +64,8 @@ from numpy.typing import NDArray
 
 from slicefem.contours import ContourStack
 
-__all__ = ["CASES", "Case", "circle", "nested_random_stack", "pixel_contours", "star_polygon"]
+__all__ = ["CASES", "Case", "circle", "nested_random_stack", "pixel_contours", "star_polygon",
+           "two_label_stack"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,6 +202,39 @@ def nested_random_stack(seed: int, inner: str = "scaled", n_labels: int = 2, *,
             return ContourStack.from_arrays(h * np.arange(ns), loops, [list(names)] * ns,
                                             label_order=names,
                                             source=f"case:nested_random:{inner}:{seed}")
+        except ValueError:
+            continue
+
+
+def two_label_stack(seed: int) -> ContourStack:
+    """A random two-label stack of 3-5 slices (seeded, deterministic): per slice an outer
+    star (8-13 points, label "outer") with an inner star of label "inner" in it (60 %),
+    or the inner label alone filling the outer star (30 %: it reaches the outside there,
+    so the outer label's surfaces touch between slices, as at a tooth's enamel margin),
+    or the outer star alone (10 %). Random radii, angles and spacing, drawn again (same
+    generator) until the contours are valid. Smaller and rougher than
+    :func:`nested_random_stack`, and more often hard for the region repairs.
+    """
+    rng = np.random.default_rng(seed)
+    while True:
+        ns, n, m = rng.integers(3, 6), rng.integers(8, 14), rng.integers(5, 12)
+        loops, labels = [], []
+        for _ in range(ns):
+            t = (np.arange(n) + rng.uniform(-0.3, 0.3, n)) * 2 * np.pi / n
+            ring, lab = [star_polygon(rng.uniform(0.6, 1.0, n), t)], ["outer"]
+            u = rng.random()
+            if u < 0.3:
+                lab = ["inner"]
+            elif u < 0.9:
+                ti = (np.arange(m) + rng.uniform(-0.3, 0.3, m) + rng.random()) * 2 * np.pi / m
+                ring.append(star_polygon(rng.uniform(0.2, 0.5, m), ti))
+                lab.append("inner")
+            loops.append(ring)
+            labels.append(lab)
+        try:
+            return ContourStack.from_arrays(rng.uniform(0.1, 0.6) * np.arange(ns), loops,
+                                            labels, label_order=("outer", "inner"),
+                                            source=f"case:two_label:{seed}")
         except ValueError:
             continue
 

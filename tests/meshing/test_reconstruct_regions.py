@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slicefem.cases import CASES, star_polygon
+from slicefem.cases import CASES, two_label_stack
 from slicefem.contours import ContourStack
 from slicefem.mesh import TET_FACES
 from slicefem.meshing.reconstruct import reconstruct
@@ -93,34 +93,6 @@ def test_tooth_24_points_regions_are_manifold():
 
     st_ = phantoms.get("tooth").stack(points_per_contour=24, slice_spacing=1.0)
     _check(st_, expected_components=1)
-
-
-def two_label_stack(seed_):
-    """An outer star (8-13 points) with an inner star of a second label, or the inner
-    label alone filling the outer star (it reaches the outside there: the outer label's
-    surfaces touch between slices, as at a tooth's enamel margin), or the outer star
-    alone. Random radii, angles, spacing; redrawn until the contours are valid."""
-    rng = np.random.default_rng(seed_)
-    while True:
-        ns, n, m = rng.integers(3, 6), rng.integers(8, 14), rng.integers(5, 12)
-        loops, labels = [], []
-        for _ in range(ns):
-            t = (np.arange(n) + rng.uniform(-0.3, 0.3, n)) * 2 * np.pi / n
-            ring, lab = [star_polygon(rng.uniform(0.6, 1.0, n), t)], ["outer"]
-            u = rng.random()
-            if u < 0.3:
-                lab = ["inner"]
-            elif u < 0.9:
-                ti = (np.arange(m) + rng.uniform(-0.3, 0.3, m) + rng.random()) * 2 * np.pi / m
-                ring.append(star_polygon(rng.uniform(0.2, 0.5, m), ti))
-                lab.append("inner")
-            loops.append(ring)
-            labels.append(lab)
-        try:
-            return ContourStack.from_arrays(rng.uniform(0.1, 0.6) * np.arange(ns), loops,
-                                            labels, label_order=("outer", "inner"))
-        except ValueError:
-            continue
 
 
 @pytest.mark.parametrize("seed_", range(16))
