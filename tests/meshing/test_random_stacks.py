@@ -115,3 +115,30 @@ def test_generator_is_deterministic_and_nested():
         assert polys[0].contains(polys[1]) and polys[1].contains(polys[2])
     with pytest.raises(ValueError, match="inner"):
         nested_random_stack(0, "mirrored")
+
+
+def test_a_slab_that_one_middle_layer_cannot_serve(monkeypatch):
+    # seed 133 (scaled, 3 labels), slab 4: with three layers a parent lies in two rings
+    # that need its middle piece at two levels, and a region surface stays pinched at the
+    # 1/3 and at the 2/3 plane; a layer inserted at each of those planes bridges them
+    stack = nested_random_stack(133, "scaled", 3)
+    r, rep = _verified(stack)
+    assert rep.passed, rep.summary()
+    assert set(np.unique(r.mesh.region)) == {1, 2, 3}
+    layers = np.array([p["layers"] for p in r.report["per_slab"]])
+    assert layers.max() > 3 and (layers == 3).any()   # only where it is needed
+    k = int(np.argmax(layers))
+    n = int(layers[k])
+    slab, lay = r.mesh.cell_data["slab"], r.mesh.cell_data["layer"]
+    assert set(np.unique(lay[slab == k])) == set(range(n))
+    # the cut planes of that slab at i/n, and every sub-tet within one layer
+    zk = stack.z[k], stack.z[k + 1]
+    t = r.mesh.tets[slab == k]
+    lam = (r.mesh.points[t, 2] - zk[0]) / (zk[1] - zk[0])
+    np.testing.assert_allclose(np.unique(np.round(lam, 9)), np.arange(n + 1) / n, atol=1e-9)
+    assert np.all(lam.max(1) - lam.min(1) < 1 / n + 1e-9)
+    # with at most three layers the pinch stays: the extra layers are what clears it
+    rc = __import__("sys").modules["slicefem.meshing.reconstruct"]
+    monkeypatch.setattr(rc, "MAX_LAYERS", 3)
+    _, three = _verified(stack)
+    assert three["P6"].figures["per_region_non_manifold_vertices"] > 0

@@ -100,6 +100,15 @@ def test_random_two_label_stacks_have_manifold_regions(seed_):
     _check(two_label_stack(seed_), expected_components=1, expected_genus=0)
 
 
+@pytest.mark.parametrize("seed_", [50, 130])
+def test_two_label_stacks_whose_region_repairs_undid_each_other(seed_):
+    # the inner label alone in the top slice: at a contour vertex the region-vertex repair
+    # lifted a free piece into the inner level, and the ring repair of another ring
+    # through it put it back (breaking the first ring) round after round; a ring move
+    # now counts the other rings through the pieces it moves
+    _check(two_label_stack(seed_), expected_components=1, expected_genus=0)
+
+
 def test_nested_star_example_has_genus_one():
     # the hard-case suite's nested star stack (a star-shaped hole through three slices):
     # a fan repair that filled a gap instead of dropping a dangling free piece opened a

@@ -13,6 +13,8 @@ from the exact orientation of the parent); only broken rings are walked in Pytho
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -753,10 +755,14 @@ def _can_set(p: int, old: int, new: int, own: NDArray[np.int8],
 
 def _fix_region_ring(cyc: list[int], closed: bool, level: NDArray[np.int64],
                      own: NDArray[np.int8], blocked: NDArray[np.bool_],
-                     keep_union: bool = False) -> bool:
+                     keep_union: bool = False,
+                     others: Callable[[NDArray[np.int64]], int] | None = None) -> bool:
     """Greedy repair of one ring: merge a block of equal-level pieces into the level of
     a ring neighbour (free pieces only) while it lowers the excess; with ``keep_union``
-    no piece enters or leaves the union. Returns success."""
+    no piece enters or leaves the union. ``others(pieces)`` gives the excess of the
+    other rings through ``pieces`` at the current ``level``: a move then counts the
+    rings it breaks or mends there too (a move that fixes this ring by breaking the
+    next one is no gain: two repairs would undo each other). Returns success."""
     R = own.shape[0]
     c = np.asarray(cyc)
     L = level[c].copy()
@@ -787,7 +793,15 @@ def _fix_region_ring(cyc: list[int], closed: bool, level: NDArray[np.int64],
                     continue
                 trial = L.copy()
                 trial[idx] = new
-                score = (_ring_excess(trial, closed, R), len(idx), abs(new - old))
+                total = _ring_excess(trial, closed, R)
+                if others is not None:
+                    saved = level[c].copy()
+                    level[c] = L
+                    before = others(c[idx])
+                    level[c] = trial
+                    total += others(c[idx]) - before
+                    level[c] = saved
+                score = (total, len(idx), abs(new - old))
                 if score[0] < bad and (best is None or score < best[0]):
                     best = (score, idx, new)
         if best is None:
@@ -831,11 +845,32 @@ def repair_region_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.
     bad &= rings.closed
     if anchor is not None:
         bad &= anchor
+    # the closed rings through each parent, for the excess a move leaves at them
+    inc = np.flatnonzero(rings.closed[rings.edge])
+    o = np.argsort(rings.parent[inc], kind="stable")
+    by_p, by_e = rings.parent[inc][o], rings.edge[inc][o]
+    cycles: dict[int, list[int]] = {}
+
+    def others_of(e0: int) -> Callable[[NDArray[np.int64]], int]:
+        def others(ps: NDArray[np.int64]) -> int:
+            lo_, hi_ = np.searchsorted(by_p, [ps.min(), ps.max() + 1])
+            sel = by_e[lo_:hi_][np.isin(by_p[lo_:hi_], ps)]
+            total = 0
+            for e2 in np.unique(sel):
+                if e2 == e0:
+                    continue
+                if e2 not in cycles:
+                    cycles[int(e2)] = rings.cycle(int(e2))[0]
+                total += _ring_excess(level[cycles[int(e2)]], True, R)
+            return total
+        return others
+
     for e in np.flatnonzero(bad):
         stats["broken"] += 1
         cyc, closed = rings.cycle(int(e))
-        if _fix_region_ring(cyc, closed, level, own, blocked, keep_union=True) or \
-                _fix_region_ring(cyc, closed, level, own, blocked):
+        oth = others_of(int(e))
+        if _fix_region_ring(cyc, closed, level, own, blocked, keep_union=True, others=oth) or \
+                _fix_region_ring(cyc, closed, level, own, blocked, others=oth):
             stats["fixed"] += 1
         else:
             stats["left"] += 1
@@ -1338,3 +1373,28 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
         if edge_cost(e) > 0 and e not in todo:
             todo.append(e)
     return mid
+
+
+def middle_layers(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArray[np.int64],
+                  R: int, max_layers: int = 5) -> list[NDArray[np.int64]]:
+    """Levels of the middle pieces, layer by layer from below, of the fewest layers (at
+    most ``max_layers`` in all, lower and upper included) the slab needs; ``[]`` when two
+    layers are manifold everywhere.
+
+    One middle layer (:func:`middle_layer`) cannot always exist: a parent whose lower and
+    upper pieces lie in two rings that need its middle piece at two different levels. The
+    pinch is then left at the plane between two adjacent layers (1/3 or 2/3), and those
+    two layers are what the middle-layer problem sees again: a layer inserted between
+    them, chosen the same way, bridges it there (the other planes stay as they were).
+    Pairs of adjacent layers are examined from below; each insertion re-examines the
+    pair under the new layer first.
+    """
+    layers = [lo.astype(np.int64), up.astype(np.int64)]
+    i = 0
+    while i < len(layers) - 1 and len(layers) < max_layers:
+        mid = middle_layer(rings, faces, layers[i], layers[i + 1], R)
+        if mid is None:
+            i += 1
+        else:
+            layers.insert(i + 1, mid)
+    return layers[1:-1]

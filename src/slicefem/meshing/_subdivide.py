@@ -5,10 +5,10 @@ Every cross edge of a kept tet is split at λ = 1/2. A tet then falls into a low
 tets with the diagonal of every quadrilateral drawn from its smallest global vertex id,
 so that neighbours split shared quads identically (Dompierre et al. 1999).
 
-Three layers (:func:`pieces3`): the cross edges are cut at λ = 1/3; every tet of the
-part above has its vertices on the plane λ = 1/3 and on slice k+1, so it is cut again
-at its own mid-height (λ = 2/3) with the same templates, giving a middle and an upper
-piece per parent.
+n layers (:func:`pieces_layers`): the cross edges are cut at λ = 1/n; every tet of the
+part above has its vertices on the plane λ = 1/n and on slice k+1, so it is a slab of
+n - 1 layers again, cut the same way (at λ = 2/n, ...), giving one piece per layer and
+parent.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["cross_edges", "split_prisms", "pieces", "pieces3", "orient_positive"]
+__all__ = ["cross_edges", "split_prisms", "pieces", "pieces_layers", "orient_positive"]
 
 
 def split_prisms(pr: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -231,24 +231,28 @@ def cross_edges(kind: NDArray[np.int64], v: NDArray[np.int64]) -> NDArray[np.int
     return out
 
 
-def pieces3(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64],
-            lower: NDArray[np.bool_], middle: NDArray[np.bool_], upper: NDArray[np.bool_],
-            parity: NDArray[np.bool_], first_cut: int, first_new: int):  # noqa: ANN201
-    """Sub-tets of the kept lower, middle and upper pieces of a three-layer slab.
+def pieces_layers(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64],
+                  keep: list[NDArray[np.bool_]], parity: NDArray[np.bool_], first_cut: int,
+                  first_new: int):  # noqa: ANN201
+    """Sub-tets of the kept pieces of a slab cut into ``n = len(keep)`` layers.
+
+    The cross edges are cut at λ = 1/n; every tet of the part above has its vertices on
+    that plane and on slice k+1, so it is a slab of ``n - 1`` layers again (cut at its
+    own 1/(n-1), i.e. at λ = 2/n, and so on, with the same templates).
 
     Parameters
     ----------
     kind, v, parity
         As for :func:`pieces`.
     cut : (m, 4) int
-        Cut vertex of each cross edge at λ = 1/3 (ids ``>= first_cut``; every other
+        Cut vertex of each cross edge at λ = 1/n (ids ``>= first_cut``; every other
         vertex id is smaller).
-    lower, middle, upper : (m,) bool
-        Which pieces are kept.
+    keep : list of (m,) bool
+        Which pieces are kept, layer by layer from slice k up (``n >= 2``).
     first_cut : int
-        Smallest id of a λ = 1/3 vertex.
+        Smallest id of a λ = 1/n vertex.
     first_new : int
-        Id of the first λ = 2/3 vertex to create.
+        Id of the first vertex to create (λ = 2/n, then 3/n, ...).
 
     Returns
     -------
@@ -256,12 +260,17 @@ def pieces3(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64
         Positively oriented.
     parent : (k,) int
     layer : (k,) int8
-        0 lower, 2 middle, 1 upper.
-    new_edges : (n, 2) int
-        The λ = 2/3 vertices ``first_new + i``: midpoint of edge ``new_edges[i]``
-        (a λ = 1/3 vertex, a slice-(k+1) vertex).
+        Index into ``keep`` of each sub-tet's layer.
+    new_edges : list of (n_i, 2) int
+        Per plane λ = (i + 2)/n: its vertices, ids ``first_new`` on in order, each at
+        ``1/(n - i - 1)`` of its edge ``new_edges[i][j]`` (a vertex of the plane below, a
+        slice-(k+1) vertex).
     """
-    t1, p1, l1 = pieces(kind, v, cut, lower, middle | upper, parity)
+    n = len(keep)
+    above = np.logical_or.reduce(keep[1:])
+    t1, p1, l1 = pieces(kind, v, cut, keep[0], above, parity)
+    if n == 2:
+        return t1, p1, l1.astype(np.int8), []
     low = l1 == 0
     T, par = t1[~low], p1[~low]
     isA = T >= first_cut
@@ -280,10 +289,10 @@ def pieces3(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64
     uk, ui = np.unique(ck[valid], return_inverse=True)
     cut2 = np.full(cr.shape[:2], -1, np.int64)
     cut2[valid] = first_new + ui
-    t2, p2, l2 = pieces(kind2, v2, cut2, middle[par], upper[par], odd2)
-    new_edges = np.c_[uk >> 32, uk & ((np.int64(1) << 32) - 1)]
+    t2, p2, l2, new2 = pieces_layers(kind2, v2, cut2, [k[par] for k in keep[1:]], odd2,
+                                     first_new, first_new + len(uk))
+    new_edges = [np.c_[uk >> 32, uk & ((np.int64(1) << 32) - 1)], *new2]
     tets = np.concatenate([t1[low], t2])
     parent = np.concatenate([p1[low], par[p2]])
-    layer = np.concatenate([np.zeros(int(low.sum()), np.int8),
-                            np.where(l2 == 0, 2, 1).astype(np.int8)])
+    layer = np.concatenate([np.zeros(int(low.sum()), np.int8), (l2 + 1).astype(np.int8)])
     return tets, parent, layer, new_edges

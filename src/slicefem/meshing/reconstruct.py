@@ -49,7 +49,7 @@ from slicefem.meshing._repair import (
     MidFaces,
     Rings,
     VertexStars,
-    middle_layer,
+    middle_layers,
     repair_mid_faces,
     repair_midpoints,
     repair_region_rings,
@@ -59,7 +59,7 @@ from slicefem.meshing._repair import (
 )
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
-from slicefem.meshing._subdivide import cross_edges, pieces, pieces3
+from slicefem.meshing._subdivide import cross_edges, pieces, pieces_layers
 from slicefem.meshing.resample import resampled
 
 __all__ = ["Reconstruction", "reconstruct"]
@@ -70,6 +70,8 @@ OVERLAP_FRACTION = 0.01
 MAX_CONFORM_ROUNDS = 8
 #: Rounds of "break the sliver T22s that have an internal edge and rebuild".
 MAX_SLIVER_ROUNDS = 2
+#: Most layers of a slab with ``levels="auto"`` (lower, middle ones, upper).
+MAX_LAYERS = 5
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,9 +239,11 @@ def reconstruct(
     size : float, optional
         Interior point spacing; default max(local slab height, median contour edge).
     levels : "auto" or 2
-        Cut levels per slab: ``2``, two layers (λ = 1/2) everywhere; ``"auto"``, three
-        layers (λ = 1/3, 2/3) in the slabs where two would leave a cut vertex pinched on
-        a region surface (a cross edge whose lower and upper rings hold three levels).
+        Cut levels per slab: ``2``, two layers (λ = 1/2) everywhere; ``"auto"``, n layers
+        (λ = 1/n, ..., (n-1)/n; n up to :data:`MAX_LAYERS`) in the slabs where two would
+        leave a cut vertex pinched on a region surface (a cross edge whose lower and
+        upper rings hold three levels): three, or more where one middle layer cannot
+        serve every such ring (:func:`~slicefem.meshing._repair.middle_layers`).
     progress : bool, default: False
         Show a tqdm bar over slabs (stderr).
     verify : bool, default: True
@@ -426,7 +430,8 @@ def reconstruct(
         rep, level_mid = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
                                  np.concatenate([CA.vert_cls, CB.vert_cls], axis=1), touch,
                                  three=levels == "auto")
-        rep["layers"] = 2 if level_mid is None else 3
+        n_layers = 2 + len(level_mid)
+        rep["layers"] = n_layers
         t_repair += time.perf_counter() - tr
         touch = _touching_vertices(kind, v, nA, level_upper, c2, len(S[k + 1].xy))
         rep["touching_pieces_moved"] = n_touch
@@ -445,12 +450,9 @@ def reconstruct(
         ea, eb = uk >> 32, uk & ((np.int64(1) << 32) - 1)
         pa = np.c_[S[k].xy, np.full(nA, z[k])]
         pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
-        if level_mid is None:
-            mid = 0.5 * (pa[ea] + pb[eb - nA])
-            mid[:, 2] = 0.5 * (z[k] + z[k + 1])
-        else:
-            mid = pa[ea] + (pb[eb - nA] - pa[ea]) / 3.0
-            mid[:, 2] = z[k] + (z[k + 1] - z[k]) / 3.0
+        # the first cut plane, λ = 1/n
+        mid = pa[ea] + (pb[eb - nA] - pa[ea]) / n_layers
+        mid[:, 2] = z[k] + (z[k + 1] - z[k]) / n_layers
         # global ids of slab vertices
         g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
         vg = g[v[used]]
@@ -458,18 +460,26 @@ def reconstruct(
         cut_all[used] = cut
         vg_all = np.zeros((len(kind), 4), np.int64)
         vg_all[used] = vg
-        if level_mid is None:
+        if not level_mid:
             sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
             reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
         else:
-            # three layers (R4): cuts at 1/3, then the part above at its mid-height (2/3)
-            sub, parent, layer, e23 = pieces3(kind, vg_all, cut_all, lower, level_mid > 0,
-                                              upper, odd, n_points, n_points + len(mid))
-            reg = np.choose(layer, [level_lower[parent], level_upper[parent],
-                                    level_mid[parent]])
-            m23 = 0.5 * (mid[e23[:, 0] - n_points] + pb[e23[:, 1] - offsets[k + 1]])
-            m23[:, 2] = z[k] + 2.0 * (z[k + 1] - z[k]) / 3.0
-            mid = np.r_[mid, m23]
+            # n layers (R4): cuts at 1/n, then the part above as a slab of n - 1 layers
+            lev = [level_lower, *level_mid, level_upper]
+            sub, parent, li, planes = pieces_layers(kind, vg_all, cut_all,
+                                                    [x > 0 for x in lev], odd, n_points,
+                                                    n_points + len(mid))
+            reg = np.choose(li, [x[parent] for x in lev])
+            # layer ids: 0 lower, 1 upper, 2, 3, ... the middle layers from below
+            layer = np.where(li == n_layers - 1, 1, np.where(li == 0, 0, li + 1)).astype(np.int8)
+            new = [mid]
+            for i, e in enumerate(planes):
+                # plane (i + 2)/n: 1/(n - i - 1) of the way from the plane below up
+                below = np.concatenate(new)[e[:, 0] - n_points]
+                q = below + (pb[e[:, 1] - offsets[k + 1]] - below) / (n_layers - i - 1)
+                q[:, 2] = z[k] + (i + 2) * (z[k + 1] - z[k]) / n_layers
+                new.append(q)
+            mid = np.concatenate(new)
         if _debug is not None:
             _debug.setdefault("slabs", []).append(dict(
                 kind=kind, v=g[v], cut=cut_all, c1=c1, c2=c2,
@@ -549,9 +559,10 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
             rounds=8, three=True):
     """Repairs R1 (fans around contour edges), R2 (rings around cross edges) and R3
     (pieces at a slice vertex face-connected), on free pieces, until nothing changes;
-    then, with ``three``, the levels of the middle pieces where the slab needs three
-    layers (R4, :func:`~slicefem.meshing._repair.middle_layer`), else None. Returns
-    ``(figures, middle levels or None)``.
+    then, with ``three``, the levels of the middle pieces, layer by layer from below,
+    where the slab needs more than two layers (R4,
+    :func:`~slicefem.meshing._repair.middle_layers`), else ``[]``. Returns
+    ``(figures, list of middle levels)``.
 
     Only the band of parents touching a contour vertex (of some level) can need a
     repair: elsewhere every piece is fixed. ``vcls`` is the (R, n) vertex class table of
@@ -562,7 +573,7 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
            "vertices_fixed": 0, "vertices_left": 0, "region_rings_fixed": 0,
            "region_rings_left": 0, "region_vertices_fixed": 0, "region_vertices_left": 0}
     if len(band) == 0:
-        return out, None
+        return out, []
     kb, vb, ob = kind[band], v[band], odd[band]
     lo, up = level_lower[band], level_upper[band]
     c1b, c2b, bb = c1[:, band], c2[:, band], blocked[:, band]
@@ -624,11 +635,10 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
             break
     level_lower[band] = lo
     level_upper[band] = up
-    mid = middle_layer(rings, mids, lo, up, c1.shape[0]) if three else None
-    if mid is None:
-        return out, None
-    level_mid = level_lower.copy()
-    level_mid[band] = mid
+    level_mid = []
+    for mid in (middle_layers(rings, mids, lo, up, c1.shape[0], MAX_LAYERS) if three else []):
+        level_mid.append(level_lower.copy())
+        level_mid[-1][band] = mid
     return out, level_mid
 
 
