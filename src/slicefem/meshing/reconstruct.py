@@ -301,7 +301,6 @@ def reconstruct(
     classes: list[SliceClasses | None] = [None] * stack.n_slices
     rounds = 0
     sliver_rounds = 0
-    backup = None  # slice points, slab tets and classes before the last sliver round
     t_classify = 0.0
     bar = None
     if progress:
@@ -341,31 +340,23 @@ def reconstruct(
             if len(C.missing):
                 split[k] = C.missing
                 classes[k] = None
-        if conflict is None:
-            # after the loop: the slabs' ids of slice k still count its old points when
-            # slice k + 1 is checked
-            for k, missing in split.items():
-                S[k] = _split_edges(S[k], missing)
-            changed = set(split)
-        else:
-            if backup is None:
-                raise MeshingError(f"slice {conflict} (z={z[conflict]:g}): the slabs below "
-                                   "and above disagree on the slice triangulation")
-            # The sliver Steiner points changed how a neighbour slice's cocircular points
-            # are triangulated in one of its slabs: go back to the state before them.
-            S[:], slab_tets[:], classes[:] = backup
-            backup, changed = None, set()
-            sliver_rounds = MAX_SLIVER_ROUNDS
-            report["sliver_steiner_points"] = "withdrawn: they made two slabs disagree"
-        backup = None
+        if conflict is not None:
+            # Not reachable by construction: both slabs' faces on a slice are its 2D
+            # Delaunay triangulation under CGAL's symbolic perturbation, which depends on
+            # the slice's points only (tests/meshing/test_slab_agreement.py). A mismatch is
+            # a bug (the only one seen mixed point ids), not an input to work around.
+            raise MeshingError(f"slice {conflict} (z={z[conflict]:g}): the slabs below "
+                               "and above disagree on the slice triangulation")
+        # after the loop: the slabs' ids of slice k still count its old points when
+        # slice k + 1 is checked
+        for k, missing in split.items():
+            S[k] = _split_edges(S[k], missing)
+        changed = set(split)
         if not changed and sliver_rounds < MAX_SLIVER_ROUNDS:
-            backup = (list(S), list(slab_tets), list(classes))
             changed = _break_slivers(S, z, slab_tets, classes)
             sliver_rounds += 1
             for k in changed:
                 classes[k] = None
-            if not changed:
-                backup = None
         t_classify += time.perf_counter() - tc
         if not changed:
             break
