@@ -18,6 +18,7 @@ EPILOG = """examples:
   slicefem reconstruct seg.nii.gz -o seg.vtu --labels dentin=2,pulp=3
   slicefem reconstruct plan.dcm -o organ.inp --labels Liver --tolerance 0.05
   slicefem reconstruct tooth.json -o crown.vtu --voids pulp --z-range 4,9
+  slicefem reconstruct branch.json -o branch.vtu --smooth
   slicefem reconstruct tooth.json -o part.vtu --merge enamel=crown,dentin=crown --box=-2,-2,3,2,2,8
 
 The mesh carries cell data `region` (1-based label ids, names in the field data and the
@@ -44,6 +45,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    "of the input (fewer points, better shapes; the deviation is reported)")
     p.add_argument("--size", type=float, metavar="H",
                    help="interior point spacing (default max(slice spacing, contour spacing))")
+    p.add_argument("--smooth", action="store_true",
+                   help="move the mid-slab cut vertices along their cross edges towards the "
+                   "interpolated surface (softer crotches and hole ends; slices untouched)")
     p.add_argument("--report", metavar="R.json", help="write the JSON report here")
     p.add_argument("--raw", action="store_true",
                    help="write the reconstruction as is (no quality post-processing; the "
@@ -90,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     failed: VerificationError | None = None
     try:
         rec = reconstruct(stack, tolerance=args.tolerance, size=args.size, progress=progress,
-                          verify=not args.no_verify)
+                          verify=not args.no_verify, smooth=args.smooth)
         report, verification, mesh = rec.report, rec.verification, rec.mesh
     except VerificationError as err:
         failed = err

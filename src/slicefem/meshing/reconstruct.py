@@ -59,6 +59,7 @@ from slicefem.meshing._repair import (
 )
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
+from slicefem.meshing._smooth import move_cut_vertices, target_lambda
 from slicefem.meshing._subdivide import cross_edges, pieces, pieces_layers
 from slicefem.meshing.resample import resampled
 
@@ -223,6 +224,7 @@ def reconstruct(
     progress: bool = False,
     verify: bool = True,
     workers: int = 1,
+    smooth: bool = False,
     _debug: dict | None = None,
 ) -> Reconstruction:
     """Tetrahedral mesh of the solid bounded by a stack of contours, slice-exact.
@@ -253,6 +255,13 @@ def reconstruct(
         Processes for the slab Delaunay triangulations (slabs are independent); 0 means
         ``min(2, cpu count)`` for stacks with many points. The result does not depend on
         it (measured: no gain on a loaded 2-core machine, so off by default).
+    smooth : bool, default: False
+        Spec §4.6: move the cut vertices of two-layer slabs along their cross edges
+        towards the zero of the interpolated signed distances to the surface they cross
+        (:mod:`slicefem.meshing._smooth`; λ in [0.2, 0.8], each move kept only if every
+        tet at the vertex stays positive), softening the flat floors and ceilings at
+        mid-slab. Slice vertices never move: the sections stay exact. The report's
+        ``smoothing`` entry counts the moves.
 
     Returns
     -------
@@ -384,6 +393,7 @@ def reconstruct(
     t_sub = 0.0
     t_repair = 0.0
     touch = np.zeros(len(S[0].xy), bool)
+    to_smooth = []  # per two-layer slab: (cut vertex ids, a, b, target λ), smooth=True
     for k in range(n_slabs):
         tc = time.perf_counter()
         nA = len(S[k].xy)
@@ -451,6 +461,11 @@ def reconstruct(
         cut_all[used] = cut
         vg_all = np.zeros((len(kind), 4), np.int64)
         vg_all[used] = vg
+        if smooth and not level_mid:
+            lam = target_lambda(stack.slices[k], stack.slices[k + 1], pa[ea, :2],
+                                pb[eb - nA, :2], CA.vert_cls[:, ea], CB.vert_cls[:, eb - nA])
+            sel = np.flatnonzero(~np.isnan(lam))
+            to_smooth.append((n_points + sel, pa[ea[sel]], pb[eb[sel] - nA], lam[sel]))
         if not level_mid:
             sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
             reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
@@ -505,6 +520,13 @@ def reconstruct(
         _debug.update(points=np.concatenate(pts), remap=remap, S=S, classes=classes)
     for a in range(0, len(out_tets), BLOCK):
         out_tets[a:a + BLOCK] = remap[out_tets[a:a + BLOCK]]
+    if smooth:
+        cid, ca, cb, clam = ((np.concatenate(c) for c in zip(*to_smooth)) if to_smooth else
+                             (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)),
+                              np.zeros(0)))
+        cid = remap[cid]
+        u = cid >= 0           # (a cut vertex of no kept tet is gone)
+        to_smooth = (cid[u], ca[u], cb[u], clam[u])
     del remap
     starts = np.cumsum([0] + [len(p) for p in pts])
     kept = [used_p[a:b] for a, b in zip(starts[:-1], starts[1:])]
@@ -514,6 +536,8 @@ def reconstruct(
         np.compress(kept[i], pts[i], axis=0, out=points[a:b])
         pts[i] = None
     del pts, kept
+    if smooth:
+        report["smoothing"] = move_cut_vertices(points, out_tets, out_region, *to_smooth)
     point_slice = np.repeat(np.r_[np.arange(len(S)), np.full(len(n_kept) - len(S), -1)], n_kept)
     slab = np.repeat(np.arange(n_slabs, dtype=np.int16 if n_slabs < 2**15 else np.int32), n_sub)
     mesh = TetMesh(points, out_tets, out_region, stack.region_names,
