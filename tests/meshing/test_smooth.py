@@ -102,3 +102,17 @@ def test_cli_smooth_flag(tmp_path):
                  "--no-progress"]) == 0
     r = json.loads(rep.read_text())
     assert r["verification"]["passed"] and r["smoothing"]["moved"] > 0
+
+
+@pytest.mark.slow
+def test_smoothing_brings_the_tooth_pulp_closer_to_its_analytic_volume():
+    # the pulp canals end between two slices: their flat mid-slab ends move towards the
+    # interpolated surface (the enamel shell does not improve, see the module notes)
+    ph = phantoms.get("tooth")
+    st = ph.stack()
+    plain, smooth = _pair(st, expected_components=1)
+    j = st.labels.index("pulp")
+    exact = sum(quad(lambda t: float(ph.slice_areas(t)[j]), a, b, limit=100)[0]
+                for a, b in zip(st.z[:-1], st.z[1:]))
+    vol = [m.mesh.volumes[m.mesh.region == j + 1].sum() for m in (plain, smooth)]
+    assert abs(vol[1] - exact) < 0.5 * abs(vol[0] - exact), (vol, exact)

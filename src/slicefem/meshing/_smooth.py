@@ -2,14 +2,19 @@
 
 The cut vertices of a two-layer slab sit at mid-slab on their cross edge ``(a, b)``, so
 floors and ceilings that end between two slices (crotches, the ends of holes, the parts of
-a cut tet kept on one side) come out flat at mid-slab. Here each cut vertex whose cross
-edge crosses the surface of one nested solid ``U_j`` moves along the edge to the zero of
-the linear interpolation of the signed 2D distances to that surface,
-``λ = φ_k(a) / (φ_k(a) - φ_{k+1}(b))``, clamped to ``[0.2, 0.8]`` (shape-based
-interpolation between the two sections). Only such vertices move, each strictly between
-the slices, so the slice sections and the topology stay as they are; a move is kept only
-if every tet at the vertex keeps a positive orientation (exact sign where the float sign
-is uncertain).
+a cut tet kept on one side) come out flat at mid-slab. Here each cut vertex on a surface whose
+cross edge crosses the surface of one nested solid ``U_j`` (one end strictly inside, the
+other strictly outside) moves along the edge to the zero of the linear interpolation of
+the signed 2D distances to that surface, ``λ = φ_k(a) / (φ_k(a) - φ_{k+1}(b))``, clamped
+to ``[0.2, 0.8]`` (shape-based interpolation between the two sections). Only such
+vertices move, each strictly between the slices, so the slice sections and the topology
+stay as they are; a move is kept only if every tet at the vertex keeps a positive
+orientation (exact sign where the float sign is uncertain).
+
+Measured against the phantoms' exact solids between their first and last slice: the
+volume errors of y_branch (-0.32 % -> -0.30 %), sphere, cone, torus_standing and the
+tooth's pulp (-1.28 % -> +0.04 %) shrink; the tooth's thin enamel shell gets worse
+(-0.62 % -> -2.7 %: shape-based interpolation thins slanted thin layers), hence opt-in.
 """
 
 from __future__ import annotations
@@ -62,11 +67,14 @@ def target_lambda(slice_a: Slice, slice_b: Slice, xa: NDArray[np.float64],
     -------
     (n,) float
         The zero of the linearly interpolated signed distance to the one surface the edge
-        crosses, clamped to :data:`LAMBDA_RANGE`; NaN where the edge crosses no surface or
-        several (one vertex cannot follow two), or both ends lie on the contour.
+        crosses (one end strictly inside, the other strictly outside), clamped to
+        :data:`LAMBDA_RANGE`; NaN where it crosses several (one vertex cannot follow
+        two) or none. An end on the contour counts as none: the zero is that end, and
+        clamped to 0.2 or 0.8 it is no estimate (measured: the sphere and torus phantoms
+        came out further from their volumes with those moves, closer without).
     """
     sa, sb = _signed(cls_a), _signed(cls_b)
-    cross = (sa * sb < 0) | ((sa == 0) != (sb == 0))
+    cross = sa * sb < 0
     one = cross.sum(0) == 1
     lam = np.full(len(xa), np.nan)
     for j in range(cls_a.shape[0]):
