@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from slicefem.contours import Slice
 from slicefem.meshing._graph import components
 
-__all__ = ["EXTERNAL", "CONTOUR", "INTERNAL", "SliceClasses", "classify_slice", "edge_keys"]
+__all__ = ["EXTERNAL", "CONTOUR", "INTERNAL", "SliceClasses", "classify_slice", "edge_keys",
+           "nested_solids"]
 
 EXTERNAL, CONTOUR, INTERNAL = 0, 1, 2
 _EDGES = np.array([[0, 1], [1, 2], [2, 0]])
@@ -61,8 +62,6 @@ class SliceClasses:
         The polygon of each blob, per level.
     missing : (k, 2) int
         Contour sub-edges that are not edges of the triangulation (must be empty).
-    level_polygons : list of shapely geometry
-        ``U_j`` in this slice, per level (prepared for point tests).
     """
 
     n: int
@@ -77,7 +76,6 @@ class SliceClasses:
     n_blobs: list
     blob_polygons: list
     missing: NDArray[np.int64]
-    level_polygons: list
 
     def lookup_tri(self, t: NDArray[np.int64]) -> NDArray[np.int64]:
         """Index of each triangle ``(k, 3)`` (local ids); raises if one is absent."""
@@ -105,6 +103,7 @@ def classify_slice(
     ref_fill: NDArray[np.int64],
     sl: Slice,
     n_regions: int,
+    solids: list | None = None,
 ) -> SliceClasses:
     """Fill, classes and blobs of a slice triangulation (flood fill over non-contour edges).
 
@@ -121,6 +120,9 @@ def classify_slice(
         majority fill of its triangles found there, else a point-in-polygon test.
     sl : Slice
     n_regions : int
+    solids : list of shapely geometry, optional
+        :func:`nested_solids` of ``sl`` (computed here if not given; a slice is classified
+        again in each conformity round that changes it).
     """
     n = len(xy)
     tri = np.asarray(tri, dtype=np.int64)
@@ -186,7 +188,6 @@ def classify_slice(
     vert_blob = np.full((R, n), -1, dtype=np.int64)
     n_blobs = []
     blob_polygons = []
-    level_polygons = []
     # lowest and highest fill around each vertex (void = 0; hull vertices see void)
     hull = ~inner
     he = np.c_[edge_key[hull] // n, edge_key[hull] % n].ravel()
@@ -195,7 +196,7 @@ def classify_slice(
     np.minimum.at(vmin, tri.ravel(), np.repeat(tri_fill, 3))
     np.maximum.at(vmax, tri.ravel(), np.repeat(tri_fill, 3))
     vmin[he] = 0
-    regions = sl.region_polygons()
+    solids = nested_solids(sl, R) if solids is None else solids
     for j in range(1, R + 1):
         st = tri_fill >= j
         sa, sb = fa >= j, fb >= j
@@ -209,13 +210,20 @@ def classify_slice(
         labels, blob_t = np.unique(tcomp[solid_t], return_inverse=True)
         vert_blob[j - 1, tri[solid_t].ravel()] = np.repeat(blob_t, 3)
         n_blobs.append(len(labels))
-        polys = [g_ for r, g_ in regions.items() if r >= j]
-        lp = shapely.union_all(polys) if polys else shapely.Polygon()
-        blob_polygons.append(_blob_polygons(lp, xy, tri[solid_t], blob_t, len(labels)))
-        shapely.prepare(lp)
-        level_polygons.append(lp)
+        blob_polygons.append(_blob_polygons(solids[j - 1], xy, tri[solid_t], blob_t,
+                                            len(labels)))
     return SliceClasses(n, tri, key, tri_fill, edge_key, tri_cls, edge_cls, vert_cls,
-                        vert_blob, n_blobs, blob_polygons, missing, level_polygons)
+                        vert_blob, n_blobs, blob_polygons, missing)
+
+
+def nested_solids(sl: Slice, n_regions: int) -> list:
+    """``U_j = {region id >= j}`` in slice ``sl``, ``j = 1..n_regions``."""
+    regions = sl.region_polygons()
+    out = []
+    for j in range(1, n_regions + 1):
+        polys = [g_ for r, g_ in regions.items() if r >= j]
+        out.append(shapely.union_all(polys) if polys else shapely.Polygon())
+    return out
 
 
 def circumcentres(p: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -134,14 +134,16 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
     pts = np.concatenate(sl.loops)
     lo, hi = pts.min(0), pts.max(0)
     f_lo, f_hi = frame.min(0), frame.max(0)
-    frame_poly, frame_ring = shapely.Polygon(frame), shapely.LinearRing(frame)
-    kept: list[NDArray[np.float64]] = []
-    for level in range(GRADE_LEVELS + 1):
-        step = spacing * 2.0**level
-        d_min = 0.5 * spacing if level == 0 else GRADE_BAND * spacing * 2.0 ** (level - 1)
-        d_max = np.inf if level == GRADE_LEVELS else GRADE_BAND * spacing * 2.0**level
-        a = np.maximum(lo - d_max, f_lo)
-        b = np.minimum(hi + d_max, f_hi)
+    # every level's jittered grid first (the random stream in level order), then the
+    # pointwise filters over all levels at once, then the finer-grid clearance level by
+    # level
+    steps = spacing * 2.0 ** np.arange(GRADE_LEVELS + 1)
+    d_min = np.r_[0.5 * spacing, GRADE_BAND * steps[:-1]]
+    d_max = np.r_[GRADE_BAND * steps[:-1], np.inf]
+    grids = []
+    for level, step in enumerate(steps):
+        a = np.maximum(lo - d_max[level], f_lo)
+        b = np.minimum(hi + d_max[level], f_hi)
         dy = step * np.sqrt(3.0) / 2.0
         ny = int(np.ceil((b[1] - a[1]) / dy)) + 1
         nx = int(np.ceil((b[0] - a[0]) / step)) + 1
@@ -153,18 +155,31 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
         y = a[1] + (iy + off[1]) * dy
         g = np.column_stack((x.ravel(), y.ravel()))
         g += rng.uniform(-JITTER, JITTER, g.shape) * step
-        g = g[shapely.contains_xy(frame_poly, g[:, 0], g[:, 1])]
-        # the search stops at d_max (inf beyond: dropped either way)
-        d, _ = tree.query(g, k=1, distance_upper_bound=d_max)
-        g = g[(d >= d_min) & (d < d_max)]
-        g = g[shapely.distance(shapely.points(g), frame_ring) >= 0.5 * step]
-        if hull is not None and level < EXTERIOR_LEVEL:
-            g = g[shapely.contains_xy(hull, g[:, 0], g[:, 1])]
-        if kept and len(g):
-            near, _ = cKDTree(np.concatenate(kept)).query(g, k=1,
-                                                          distance_upper_bound=0.25 * step)
-            g = g[near >= 0.25 * step]
-        kept.append(g)
+        grids.append(g)
+    lev = np.repeat(np.arange(GRADE_LEVELS + 1), [len(g) for g in grids])
+    g = np.concatenate(grids)
+    frame_poly = shapely.Polygon(frame)
+    ok = shapely.contains_xy(frame_poly, g[:, 0], g[:, 1])
+    g, lev = g[ok], lev[ok]
+    # the search stops at the largest finite d_max (inf beyond: dropped either way)
+    d = np.full(len(g), np.inf)
+    last = lev == GRADE_LEVELS
+    d[~last], _ = tree.query(g[~last], k=1, distance_upper_bound=d_max[-2])
+    d[last], _ = tree.query(g[last], k=1)
+    ok = (d >= d_min[lev]) & (d < d_max[lev])
+    g, lev = g[ok], lev[ok]
+    ok = shapely.distance(shapely.points(g), shapely.LinearRing(frame)) >= 0.5 * steps[lev]
+    if hull is not None:
+        ok &= (lev >= EXTERIOR_LEVEL) | shapely.contains_xy(hull, g[:, 0], g[:, 1])
+    g, lev = g[ok], lev[ok]
+    kept = [g[lev == 0]]
+    for level in range(1, GRADE_LEVELS + 1):
+        gl = g[lev == level]
+        if len(gl):
+            near, _ = cKDTree(np.concatenate(kept)).query(
+                gl, k=1, distance_upper_bound=0.25 * steps[level])
+            gl = gl[near >= 0.25 * steps[level]]
+        kept.append(gl)
     return np.concatenate(kept)
 
 
@@ -289,7 +304,25 @@ def _thinned(q: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
     return q[~drop]
 
 
-def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing: float,
+def _donor_centres(donor: SlicePoints, donor_slice: Slice) -> tuple:
+    """The circumcentres of ``donor``'s in-domain triangles that lie in the same nested
+    solid of the donor slice as their triangle, with the triangle's fill and
+    circumradius: what :func:`_void_points` offers both neighbour slices."""
+    from slicefem.meshing._classify import circumcentres
+
+    keep_t = donor.tri_fill > 0
+    tri, fill = donor.tri[keep_t], donor.tri_fill[keep_t]
+    if len(tri) == 0:
+        return np.empty((0, 2)), fill, np.empty(0)
+    cc = circumcentres(donor.xy[tri])
+    ok = np.isfinite(cc).all(1)
+    cc, fill, tri = cc[ok], fill[ok], tri[ok]
+    sel = donor_slice.region_at(cc[:, 0], cc[:, 1]) >= fill
+    cc, fill, tri = cc[sel], fill[sel], tri[sel]
+    return cc, fill, np.linalg.norm(cc - donor.xy[tri[:, 0]], axis=1)
+
+
+def _void_points(donor: tuple, target: Slice, spacing: float,
                  tree: cKDTree | None = None) -> NDArray[np.float64]:
     """Circumcentres ``c`` of ``donor``'s in-domain triangles where ``target`` lacks a
     nested solid the donor has there (target region id at ``c`` < the triangle's, since
@@ -302,25 +335,16 @@ def _void_points(donor: SlicePoints, donor_slice: Slice, target: Slice, spacing:
 
     Inserted into the target slice they become the apex of the donor triangle's slab
     tet: a region (or an inner label) with no partner then ends at mid-slab instead of
-    leaving a terrace or a zero-volume sheet. ``tree``: :func:`_contour_tree` of
-    ``target`` at ``spacing``, if already built."""
-    from slicefem.meshing._classify import circumcentres
-
-    keep_t = donor.tri_fill > 0
-    tri, fill = donor.tri[keep_t], donor.tri_fill[keep_t]
-    if len(tri) == 0:
-        return np.empty((0, 2))
-    cc = circumcentres(donor.xy[tri])
-    ok = np.isfinite(cc).all(1)
-    cc, fill, tri = cc[ok], fill[ok], tri[ok]
-    # the circumcentre must lie in the same nested solid of the donor as its triangle
-    fd = donor_slice.region_at(cc[:, 0], cc[:, 1])
-    ft = target.region_at(cc[:, 0], cc[:, 1])
-    sel = (fd >= fill) & (ft < fill)
-    cc, tri = cc[sel], tri[sel]
+    leaving a terrace or a zero-volume sheet. ``donor``: :func:`_donor_centres` of the
+    donor slice; ``tree``: :func:`_contour_tree` of ``target`` at ``spacing``, if
+    already built."""
+    cc, fill, rad = donor
     if len(cc) == 0:
         return cc
-    rad = np.linalg.norm(cc - donor.xy[tri[:, 0]], axis=1)
+    sel = target.region_at(cc[:, 0], cc[:, 1]) < fill
+    cc, rad = cc[sel], rad[sel]
+    if len(cc) == 0:
+        return cc
     clear = VOID_CLEARANCE * np.where(rad < VOID_CLEARANCE * spacing, rad, spacing)
     cc = cc[_contour_distance(target, cc, spacing, tree, clear.max()) >= clear]
     return _thinned(cc, spacing)
@@ -407,10 +431,11 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
              for k, sl in enumerate(stack.slices)]
     if not void_points or stack.n_slices < 2:
         return first
+    donors = [_donor_centres(first[k], sl) for k, sl in enumerate(stack.slices)]
     out = []
     for k, sl in enumerate(stack.slices):
         nbr = [j for j in (k - 1, k + 1) if 0 <= j < stack.n_slices]
-        extra = [_void_points(first[j], stack.slices[j], sl, spacing[k], trees[k]) for j in nbr]
+        extra = [_void_points(donors[j], sl, spacing[k], trees[k]) for j in nbr]
         if medial_points:
             extra += [_medial_points(stack.slices[j], sl, spacing[k], k, trees[k]) for j in nbr]
         extra = np.concatenate(extra) if extra else np.empty((0, 2))

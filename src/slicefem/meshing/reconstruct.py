@@ -40,6 +40,7 @@ from slicefem.meshing._classify import (
     INTERNAL,
     SliceClasses,
     classify_slice,
+    nested_solids,
 )
 from slicefem.meshing._graph import components
 from slicefem.meshing._repair import (
@@ -308,6 +309,7 @@ def reconstruct(
     slab_tets: list[tuple | None] = [None] * n_slabs
     dirty = set(range(n_slabs))
     classes: list[SliceClasses | None] = [None] * stack.n_slices
+    solids = [nested_solids(sl, R) for sl in stack.slices]
     rounds = 0
     sliver_rounds = 0
     t_classify = 0.0
@@ -339,7 +341,7 @@ def reconstruct(
                 kind, v, _ = slab_tets[k - 1]
                 faces.append(v[kind == 1, 1:] - nA)
             C = classify_slice(faces[-1] if k == n_slabs else faces[0], S[k].xy, S[k].edges,
-                               S[k].tri, S[k].tri_fill, stack.slices[k], R)
+                               S[k].tri, S[k].tri_fill, stack.slices[k], R, solids[k])
             if len(faces) == 2:
                 other = np.sort(np.unique(_tri_key_sorted(faces[1], nk)))
                 if not np.array_equal(other, C.tri_key):
