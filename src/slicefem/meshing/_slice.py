@@ -97,8 +97,10 @@ def _spacing(stack: ContourStack, size: float | None) -> NDArray[np.float64]:
     return np.maximum(h_loc, s_med)
 
 
-def _frame(stack: ContourStack, k: int, spacing: float) -> NDArray[np.float64]:
-    b = stack.bounds
+def _frame(stack: ContourStack, k: int, spacing: float,
+           bounds: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """The exterior frame of slice ``k`` (``bounds``: ``stack.bounds``, if at hand)."""
+    b = stack.bounds if bounds is None else bounds
     centre = 0.5 * (b[:2] + b[3:5])
     radius = 0.5 * float(np.hypot(b[3] - b[0], b[4] - b[1]))
     radius = 1.25 * radius + 2.0 * spacing
@@ -420,7 +422,8 @@ def slice_point_sets(stack: ContourStack, *, size: float | None = None,
     list of SlicePoints
     """
     spacing = _spacing(stack, size)
-    frames = [_frame(stack, k, spacing[k]) for k in range(stack.n_slices)]
+    bounds = stack.bounds
+    frames = [_frame(stack, k, spacing[k], bounds) for k in range(stack.n_slices)]
     # one contour tree and one grid per slice, shared by both passes
     trees = [_contour_tree(sl, spacing[k]) for k, sl in enumerate(stack.slices)]
     grids = [np.empty((0, 2)) if quality else
