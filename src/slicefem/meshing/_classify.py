@@ -30,9 +30,10 @@ def edge_keys(e: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     return np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
 
 
-def tri_keys(t: NDArray[np.int64], n: int) -> NDArray[np.int64]:
-    """Keys of unordered triangles ``(k, 3)`` on ``n`` vertices (``n**3 < 2**63``)."""
-    s = np.sort(t, axis=1)
+def tri_keys(t: NDArray[np.int64], n: int, presorted: bool = False) -> NDArray[np.int64]:
+    """Keys of unordered triangles ``(k, 3)`` on ``n`` vertices (``n**3 < 2**63``);
+    ``presorted``: each row of ``t`` is already in increasing order."""
+    s = t if presorted else np.sort(t, axis=1)
     return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
 
 
@@ -77,9 +78,10 @@ class SliceClasses:
     blob_polygons: list
     missing: NDArray[np.int64]
 
-    def lookup_tri(self, t: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Index of each triangle ``(k, 3)`` (local ids); raises if one is absent."""
-        key = tri_keys(t, self.n)
+    def lookup_tri(self, t: NDArray[np.int64], presorted: bool = False) -> NDArray[np.int64]:
+        """Index of each triangle ``(k, 3)`` (local ids; ``presorted``: rows in increasing
+        order); raises if one is absent."""
+        key = tri_keys(t, self.n, presorted)
         i = np.searchsorted(self.tri_key, key)
         i = np.minimum(i, len(self.tri_key) - 1)
         if not np.array_equal(self.tri_key[i], key):

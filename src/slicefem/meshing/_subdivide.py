@@ -216,18 +216,28 @@ def _pieces_nb(kind, X, lower, upper, parity, templates, det_sign):  # noqa: ANN
 
 def cross_edges(kind: NDArray[np.int64], v: NDArray[np.int64]) -> NDArray[np.int64]:
     """Cross edges ``(lower id, upper id)`` per tet, in the order :func:`pieces` uses for
-    ``cut``: ``(m, 4, 2)``, -1 padded."""
+    ``cut``: ``(m, 4, 2)``, -1 padded (numba, one pass)."""
+    return _cross_edges_nb(np.ascontiguousarray(kind, np.int64), np.ascontiguousarray(v, np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _cross_edges_nb(kind, v):  # noqa: ANN001, ANN202
     m = len(kind)
     out = np.full((m, 4, 2), -1, np.int64)
-    i = kind == 3
-    out[i, :3, 0] = v[i, :3]
-    out[i, :3, 1] = v[i, 3:4]
-    i = kind == 2
-    r, s, p, q = v[i].T
-    out[i] = np.stack([np.c_[r, p], np.c_[r, q], np.c_[s, p], np.c_[s, q]], axis=1)
-    i = kind == 1
-    out[i, :3, 0] = v[i, 0:1]
-    out[i, :3, 1] = v[i, 1:]
+    for t in range(m):
+        k = kind[t]
+        if k == 3:
+            for c in range(3):
+                out[t, c, 0] = v[t, c]
+                out[t, c, 1] = v[t, 3]
+        elif k == 2:
+            for c in range(4):
+                out[t, c, 0] = v[t, c // 2]
+                out[t, c, 1] = v[t, 2 + c % 2]
+        elif k == 1:
+            for c in range(3):
+                out[t, c, 0] = v[t, 0]
+                out[t, c, 1] = v[t, 1 + c]
     return out
 
 

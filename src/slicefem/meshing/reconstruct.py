@@ -143,21 +143,22 @@ def _split_tets_nb(tets, nA):  # noqa: ANN001, ANN202
 
 
 def _carrier_classes(kind, v, nA, CA: SliceClasses, CB: SliceClasses):  # noqa: ANN001, ANN202
-    """Class tables ``(R+1, m)`` of the lower (slice k) and upper (slice k+1) carriers."""
+    """Class tables ``(R+1, m)`` of the lower (slice k) and upper (slice k+1) carriers
+    (``v`` as :func:`_split_tets` sorts it: each slice's vertices in increasing order)."""
     R1 = CA.tri_cls.shape[0]
     m = len(kind)
     c1 = np.zeros((R1, m), np.int8)
     c2 = np.zeros((R1, m), np.int8)
     i3, i2, i1 = (np.flatnonzero(kind == t) for t in (3, 2, 1))
     if len(i3):
-        c1[:, i3] = CA.tri_cls[:, CA.lookup_tri(v[i3, :3])]
+        c1[:, i3] = CA.tri_cls[:, CA.lookup_tri(v[i3, :3], presorted=True)]
         c2[:, i3] = CB.vert_cls[:, v[i3, 3] - nA]
     if len(i2):
         c1[:, i2] = CA.edge_cls[:, CA.lookup_edge(v[i2, :2])]
         c2[:, i2] = CB.edge_cls[:, CB.lookup_edge(v[i2, 2:] - nA)]
     if len(i1):
         c1[:, i1] = CA.vert_cls[:, v[i1, 0]]
-        c2[:, i1] = CB.tri_cls[:, CB.lookup_tri(v[i1, 1:] - nA)]
+        c2[:, i1] = CB.tri_cls[:, CB.lookup_tri(v[i1, 1:] - nA, presorted=True)]
     return c1, c2
 
 
