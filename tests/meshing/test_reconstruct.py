@@ -377,3 +377,23 @@ def test_contour_edges_split_in_a_middle_slice():
     before = slice_point_sets(st)[1]
     assert len(dbg["S"][1].edges) > len(before.edges)      # split in the middle slice
     assert len(dbg["S"][1].xy) > len(before.xy)
+
+
+def test_cross_edges_are_the_lower_upper_pairs_of_each_tet():
+    """Each tet's cross edges are exactly its (slice k vertex, slice k+1 vertex) pairs,
+    3, 4 or 3 of them for 3, 2 or 1 slice-k vertices, then -1 padding."""
+    from slicefem.meshing._subdivide import cross_edges
+
+    rng = np.random.default_rng(3)
+    nA = 50
+    kind = rng.integers(1, 4, 200)
+    v = np.array([np.r_[np.sort(rng.choice(nA, c, replace=False)),
+                        np.sort(rng.choice(nA, 4 - c, replace=False)) + nA] for c in kind])
+    out = cross_edges(kind, v)
+    assert out.shape == (200, 4, 2)
+    for t in range(200):
+        lo, up = v[t, :kind[t]], v[t, kind[t]:]
+        want = {(a, b) for a in lo for b in up}
+        got = [tuple(e) for e in out[t] if e[0] >= 0]
+        assert len(got) == len(want) and set(got) == want
+        assert np.all(out[t, len(got):] == -1)

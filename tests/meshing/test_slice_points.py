@@ -55,3 +55,30 @@ def test_medial_points_enter_the_slice_point_set(name):
         added += int(exact.sum())
     assert added > 0
     assert sum(len(s.xy) for s in on) != sum(len(s.xy) for s in off)
+
+
+@pytest.mark.parametrize("name", ["y_split", "cone", "single_slice", "cavity"])
+def test_void_points_lie_where_the_target_lacks_the_donors_solid(name):
+    """Void points offered by slice j to slice k lie where slice k's region id is below
+    slice j's (the donor's nested solid is absent there), off slice k's contours."""
+    stack = CASES[name].stack()
+    sp = _slice._spacing(stack, None)
+    first = []
+    for k, sl in enumerate(stack.slices):
+        frame = _slice._frame(stack, k, sp[k])
+        grid = _slice._grid_points(sl, frame, sp[k], k)
+        first.append(_slice._triangulate(sl, frame, np.empty((0, 2)), grid, sp[k], k))
+    n_points = 0
+    for k, target in enumerate(stack.slices):
+        for j in (k - 1, k + 1):
+            if not 0 <= j < stack.n_slices:
+                continue
+            donor = _slice._donor_centres(first[j], stack.slices[j])
+            p = _slice._void_points(donor, target, sp[k])
+            n_points += len(p)
+            if len(p) == 0:
+                continue
+            assert np.all(target.region_at(p[:, 0], p[:, 1])
+                          < stack.slices[j].region_at(p[:, 0], p[:, 1]))
+            assert np.all(_slice._contour_distance(target, p, sp[k]) > 0)
+    assert n_points > 0
