@@ -426,18 +426,40 @@ def geometric_bound(mesh: TetMesh, planes: NDArray[np.float64] | None = None) ->
     -------
     dict
         ``radius_ratio``, ``min_dihedral`` (degrees): the min over facet triangles of the
-        best value reachable on that triangle; ``p1_radius_ratio``: its 1st percentile.
+        best value found on that triangle (:func:`_facet_bound`); ``p1_radius_ratio``,
+        ``p1_min_dihedral``: their 1st percentiles; ``min_wedge`` and the counts of wedge
+        edges below 10 and 25 degrees (:func:`_wedge_angles`).
     """
     planes = slice_planes(mesh) if planes is None else np.asarray(planes, float)
     f, _, _ = constraint_faces(mesh, planes)
     tri = mesh.points[f]
     if len(tri) == 0:
-        return {"radius_ratio": 1.0, "min_dihedral": 70.53, "p1_radius_ratio": 1.0}
+        return {"radius_ratio": 1.0, "min_dihedral": 70.53, "p1_radius_ratio": 1.0,
+                "p1_min_dihedral": 70.53}
+    best_rr, best_dih = _facet_bound(tri)
+    wedge = _wedge_angles(mesh, planes)
+    return {"radius_ratio": float(best_rr.min()), "min_dihedral": float(best_dih.min()),
+            "p1_radius_ratio": float(np.percentile(best_rr, 1)),
+            "p1_min_dihedral": float(np.percentile(best_dih, 1)),
+            "min_wedge": float(wedge.min()) if len(wedge) else 180.0,
+            "wedges_below_10": int((wedge < 10).sum()), "wedges_below_25": int((wedge < 25).sum()),
+            "n_wedges": int(len(wedge))}
+
+
+def _facet_bound(tri: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per triangle ``(n, 3, 3)``: the best radius ratio and min dihedral angle (degrees)
+    found over apex positions of a tet on it.
+
+    The apexes tried: above the circumcentre and the centroid (what suits a well-shaped
+    triangle), and near each edge (what suits a needle: the tet of its short edge, an
+    apex close to that edge and the far vertex has a well-shaped cross-section, so large
+    dihedral angles, though its radius ratio stays poor). A search, so the true best is
+    at least this.
+    """
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     n = np.cross(b - a, c - a)
     nn = np.linalg.norm(n, axis=1)
     un = n / np.maximum(nn, 1e-300)[:, None]
-    # Circumcentre of the triangle.
     ab, ac = b - a, c - a
     cc = a + (np.einsum("ij,ij->i", ac, ac)[:, None] * np.cross(n, ab)
               + np.einsum("ij,ij->i", ab, ab)[:, None] * np.cross(ac, n)) / (2 * nn ** 2)[:, None]
@@ -447,20 +469,28 @@ def geometric_bound(mesh: TetMesh, planes: NDArray[np.float64] | None = None) ->
     best_dih = np.zeros(len(tri))
     pts = np.zeros((len(tri) * 4, 3))
     tets = np.arange(len(tri) * 4).reshape(-1, 4)
-    cen = tri.mean(axis=1)
-    for apex_base in (cc, cen):
+    pts[0::4], pts[1::4], pts[2::4] = a, c, b
+
+    def trial(apex: NDArray[np.float64]) -> None:
+        pts[3::4] = apex  # on the side of -n: positive with the order (a, c, b)
+        q = tet_quality_arrays(pts, tets)
+        np.maximum(best_rr, q["radius_ratio"], out=best_rr)
+        np.maximum(best_dih, q["min_dihedral"], out=best_dih)
+
+    for base in (cc, tri.mean(axis=1)):
         for hf in (0.2, 0.35, 0.5, 0.7, 0.82, 1.0, 1.3, 1.7):
-            apex = apex_base - un * (hf * emean)[:, None]  # inward side is irrelevant here
-            pts[0::4], pts[1::4], pts[2::4], pts[3::4] = a, c, b, apex
-            q = tet_quality_arrays(pts, tets)
-            best_rr = np.maximum(best_rr, q["radius_ratio"])
-            best_dih = np.maximum(best_dih, q["min_dihedral"])
-    wedge = _wedge_angles(mesh, planes)
-    return {"radius_ratio": float(best_rr.min()), "min_dihedral": float(best_dih.min()),
-            "p1_radius_ratio": float(np.percentile(best_rr, 1)),
-            "min_wedge": float(wedge.min()) if len(wedge) else 180.0,
-            "wedges_below_10": int((wedge < 10).sum()), "wedges_below_25": int((wedge < 25).sum()),
-            "n_wedges": int(len(wedge))}
+            trial(base - un * (hf * emean)[:, None])
+    for j in range(3):
+        u, v, w = tri[:, j], tri[:, (j + 1) % 3], tri[:, (j + 2) % 3]
+        e = v - u
+        le = np.linalg.norm(e, axis=1)
+        d = np.cross(un, e) / np.maximum(le, 1e-300)[:, None]  # in-plane, across the edge
+        d *= np.sign(np.einsum("ij,ij->i", d, w - u))[:, None]  # towards the third vertex
+        mid = 0.5 * (u + v)
+        for al in (0.0, 0.3, 0.6):
+            for be in (0.5, np.sqrt(3) / 2, 1.2):  # sqrt(3)/2: an equilateral cross-section
+                trial(mid + (al * le)[:, None] * d - un * (be * le)[:, None])
+    return best_rr, best_dih
 
 
 def _wedge_angles(mesh: TetMesh, planes: NDArray[np.float64]) -> NDArray[np.float64]:
