@@ -67,3 +67,61 @@ def test_bound_is_a_search_never_worse_than_random_apexes_by_much():
         best = _many([t[0], t[2], t[1]], apex)[0].max()
         assert best <= d0 + 3.0
         assert 0 < d0 <= REGULAR_DIHEDRAL + 1e-9
+
+
+def _max_angles(v, t):
+    p = v[t]
+    out = []
+    for j in range(3):
+        a, b = p[:, (j + 1) % 3] - p[:, j], p[:, (j + 2) % 3] - p[:, j]
+        c = np.einsum("ij,ij->i", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+        out.append(np.degrees(np.arccos(np.clip(c, -1, 1))))
+    return np.max(out, axis=0)
+
+
+def test_a_vertex_near_a_segment_gets_points_on_the_segment():
+    """Triangle keeps the segments whole (-YY), so a vertex 0.01 from the bottom side of a
+    unit square makes a flat triangle (178 deg); the points added on that side, at
+    0.01, 0.02, 0.04, ... from the vertex's foot, let it close the gap (the flattest
+    triangle left: 151 deg, at a point Triangle put near another side, where no side is
+    the long edge), and the square stays the same polygon."""
+    xy = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.37, 0.01]], float)
+    seg = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])
+    amax = lambda c: np.full(len(c), 0.05)  # noqa: E731
+    v, t, _ = imp._refine_plane(xy, None, seg, amax, 28.0)
+    assert _max_angles(v, t).max() > 170
+    add, row = imp._segment_points(v, t, seg)
+    # Every point lies inside its segment (others may get some: Triangle's own points
+    # near a side it may not split make flat triangles too).
+    a, b = v[seg[row, 0]], v[seg[row, 1]]
+    s_ = np.einsum("ij,ij->i", add - a, b - a) / np.einsum("ij,ij->i", b - a, b - a)
+    assert np.abs(imp._cross2(b - a, add - a)).max() < 1e-12 and ((s_ > 0) & (s_ < 1)).all()
+    bottom = add[row == 0]
+    assert len(bottom) >= 4
+    assert np.min(np.abs(bottom[:, 0] - 0.37)) == pytest.approx(0.01, rel=1e-9)
+    seg2, orig = imp._split_segments(seg, np.arange(4), row, len(xy), add, v)
+    assert len(seg2) == 4 + len(add) and (np.bincount(orig, minlength=4) == 1 + np.bincount(row, minlength=4)).all()
+    # In rounds (Triangle's new points may sit near another side).
+    v2, t2, seg2, orig, n_add = imp._refine_plane_split(xy, seg, lambda x, y: np.zeros(len(x), int),
+                                                        amax, 28.0)
+    assert n_add >= len(add) and np.array_equal(v2[:len(xy)], xy)
+    assert _max_angles(v2, t2).max() < 155  # 177.5 before (flat at a Triangle point near a side: left)
+    area = 0.5 * np.abs(imp._cross2(v2[t2[:, 1]] - v2[t2[:, 0]], v2[t2[:, 2]] - v2[t2[:, 0]])).sum()
+    assert area == pytest.approx(1.0, rel=1e-12)
+
+
+def test_fan_split_keeps_the_face_and_its_orientation():
+    P = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0.2, 1], [0.25, 0, 0], [0.6, 0, 0]], float)
+    faces = np.array([[0, 1, 2], [2, 1, 0]])  # the same face seen from both sides
+    pairs = np.array([[-1, 3], [3, 4]])
+    n = len(P)
+    ek = lambda e: np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])  # noqa: E731
+    f2, p2 = imp._fan_split(P, faces, pairs, {0 * n + 1: {3: P[3, :2], 4: P[4, :2]}}, ek)
+    assert len(f2) == 6
+    for face, pr in zip(faces, pairs, strict=True):
+        mine = f2[(p2 == pr).all(axis=1)]
+        assert len(mine) == 3 and set(mine.ravel()) == {0, 1, 2, 3, 4}
+        n0 = np.cross(P[face[1]] - P[face[0]], P[face[2]] - P[face[0]])
+        nn = np.cross(P[mine[:, 1]] - P[mine[:, 0]], P[mine[:, 2]] - P[mine[:, 0]])
+        assert (nn @ n0 > 0).all()
+        assert np.linalg.norm(nn, axis=1).sum() == pytest.approx(np.linalg.norm(n0), rel=1e-12)

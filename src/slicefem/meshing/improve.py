@@ -12,9 +12,12 @@ candidates, the best one that passes :func:`slicefem.meshing.verify.verify` (whe
 is given; run on the best candidates in turn, not on every one) is kept:
 
 1. **Refine the slice planes.** At each slice and cap plane, the in-plane faces are re-triangulated
-   (Triangle, every old vertex kept, no point added on the contour / interface edges,
-   ``-Y``) to triangles of about the local slab thickness (or the size field), so the
-   flat slabs can hold well-shaped tets. New points lie in the plane inside the old faces.
+   (Triangle, every old vertex kept, the contour / interface edges kept whole, ``-YY``)
+   to triangles of about the local slab thickness (or the size field), so the flat slabs
+   can hold well-shaped tets. Where a vertex close to such an edge leaves a flat triangle
+   on it, points are added on that edge only (graded from the vertex's foot), and the
+   facets beside it (boundary and interfaces between the slices) are split at them. New
+   points lie in the plane inside the old faces or on their edges.
 2. **Re-mesh the cells** between the constraint facets, one cell at a time (the facets
    between cells are fixed, so the cells' meshes conform): Gmsh with the Netgen optimiser
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
@@ -618,6 +621,7 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
     n_new = n
     out_faces = [of]
     out_pairs = [pair[other]]
+    split: dict[int, dict[int, NDArray[np.float64]]] = {}  # segment key -> added point ids
     dz = np.diff(planes)
     for k in np.unique(pk[pk >= 0]):
         sel = np.flatnonzero(pk == k)
@@ -682,22 +686,157 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         kidx = np.flatnonzero(keep_v)
         kloc = np.full(len(used), -1)
         kloc[kidx] = np.arange(len(kidx))
-        v, t, _ = _refine_plane(xy[kidx], None, kloc[seg], max_area, min_angle)
         finder_old = _finder(xy, lf)
+        v, t, kseg, orig, n_split = _refine_plane_split(xy[kidx], kloc[seg], finder_old, max_area,
+                                                        min_angle)
         cc = v[t].mean(axis=1)
         where = np.asarray(finder_old(cc[:, 0], cc[:, 1]), np.int64)
         inside = where >= 0
         t, where = t[inside], where[inside]
         new_xy = v[len(kidx):]
         gid = np.r_[used[kidx], n_new + np.arange(len(new_xy))]
+        if n_split:  # the input segments' points, for the facets beside them
+            for (a, b), r in zip(kseg, orig, strict=True):
+                for q in (a, b):
+                    if q >= len(kidx):
+                        key = int(ek(se[r:r + 1])[0])
+                        split.setdefault(key, {})[int(gid[q])] = new_xy[q - len(kidx)]
         n_new += len(new_xy)
         points.append(np.c_[new_xy, np.full(len(new_xy), z0)])
         out_faces.append(gid[t])
         out_pairs.append(fp[where])
     P = np.concatenate(points)
+    if split:
+        out_faces[0], out_pairs[0] = _fan_split(P, of, pair[other], split, ek)
     F = np.concatenate(out_faces).astype(np.int64)
     pairs = np.concatenate(out_pairs)
     return P, F, pairs, ncell, cell
+
+
+#: Rounds of segment splitting per plane (:func:`_segment_points`).
+_SPLIT_ROUNDS = 3
+#: A plane triangle with an angle above this (degrees) opposite a segment gets points on it.
+_FLAT_ANGLE = 120.0
+
+
+def _refine_plane_split(xy: NDArray[np.float64], seg: NDArray[np.int64], finder: Callable,
+                        max_area: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+                        min_angle: float):
+    """:func:`_refine_plane` with points added on the segments where its flattest
+    triangles (inside the old faces: ``finder`` of the centroid ``>= 0``) need them, in
+    rounds (:func:`_segment_points`).
+
+    Returns ``v, t`` (``v``: ``xy``, the points added on segments, then Triangle's), the
+    segments ``seg2``, the input segment ``orig`` each lies on, and the count added."""
+    orig = np.arange(len(seg))
+    kxy = xy
+    v, t, _ = _refine_plane(kxy, None, seg, max_area, min_angle)
+    for _ in range(_SPLIT_ROUNDS):
+        cc = v[t].mean(axis=1)
+        inside = np.asarray(finder(cc[:, 0], cc[:, 1]), np.int64) >= 0
+        add, row = _segment_points(v, t[inside], seg)
+        if len(add) == 0:
+            break
+        seg, orig = _split_segments(seg, orig, row, len(kxy), add, v)
+        kxy = np.r_[kxy, add]
+        v, t, _ = _refine_plane(kxy, None, seg, max_area, min_angle)
+    return v, t, seg, orig, len(kxy) - len(xy)
+
+
+def _segment_points(v: NDArray[np.float64], t: NDArray[np.int64], seg: NDArray[np.int64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Points to add on segments, and the segment (row of ``seg``) each lies on.
+
+    Triangle keeps the segments whole (``-YY``: no needles on the walls beside them), so
+    a vertex close to a segment gives a flat triangle (an angle near 180 degrees) that
+    bounds every tet on it. For the flattest such triangle of each segment: points on
+    the segment at ``d, 2d, 4d, ...`` either side of the vertex's foot (``d`` its distance
+    from the segment), so Triangle can close the gap with well-shaped triangles.
+    """
+    p = v[t]
+    e = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)  # opposite vertex j
+    le = np.linalg.norm(e, axis=2)
+    j = le.argmax(axis=1)
+    i = np.arange(len(t))
+    a, b, w = t[i, (j + 1) % 3], t[i, (j + 2) % 3], t[i, j]
+    lo, l1, l2 = le[i, j], le[i, (j + 1) % 3], le[i, (j + 2) % 3]
+    cos_w = (l1 ** 2 + l2 ** 2 - lo ** 2) / np.maximum(2 * l1 * l2, 1e-300)
+    flat = np.degrees(np.arccos(np.clip(cos_w, -1, 1))) > _FLAT_ANGLE
+    n = len(v)
+    skey = {int(k): r for r, k in enumerate(np.minimum(seg[:, 0], seg[:, 1]) * n
+                                            + np.maximum(seg[:, 0], seg[:, 1]))}
+    best: dict[int, tuple[float, int]] = {}
+    for k in np.flatnonzero(flat):
+        r = skey.get(int(min(a[k], b[k]) * n + max(a[k], b[k])))
+        if r is not None and (r not in best or cos_w[k] < best[r][0]):
+            best[r] = (float(cos_w[k]), int(k))
+    pts, rows = [], []
+    for r, (_, k) in sorted(best.items()):
+        u, x = v[seg[r, 0]], v[seg[r, 1]]
+        L = float(np.linalg.norm(x - u))
+        d_u = float(np.dot(v[w[k]] - u, x - u)) / L  # the foot, from u
+        dist = abs(float(_cross2((x - u)[None], (v[w[k]] - u)[None])[0])) / L
+        if not dist > 1e-9 * L:
+            continue
+        offs = []
+        for side, room in ((-1.0, d_u), (1.0, L - d_u)):
+            o = dist
+            while 1.5 * o <= room:
+                offs.append(d_u + side * o)
+                o *= 2
+        for o in sorted(offs):
+            pts.append(u + (x - u) * (o / L))
+            rows.append(r)
+    return np.array(pts).reshape(-1, 2), np.array(rows, np.int64)
+
+
+def _split_segments(seg: NDArray[np.int64], orig: NDArray[np.int64], row: NDArray[np.int64],
+                    first: int, add: NDArray[np.float64], v: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Segments with the points ``add`` (to be numbered from ``first``) on rows ``row``
+    split into chains; ``orig`` carried along."""
+    out, out_o = [], []
+    by_row: dict[int, list[int]] = {}
+    for q, r in enumerate(row):
+        by_row.setdefault(int(r), []).append(first + q)
+    for r, (a, b) in enumerate(seg):
+        if r not in by_row:
+            out.append((a, b))
+            out_o.append(orig[r])
+            continue
+        d = v[b] - v[a]
+        mids = sorted(by_row[r], key=lambda q: float(np.dot(add[q - first] - v[a], d)))
+        chain = [a, *mids, b]
+        out += list(zip(chain[:-1], chain[1:], strict=True))
+        out_o += [orig[r]] * (len(chain) - 1)
+    return np.array(out, np.int64), np.array(out_o, np.int64)
+
+
+def _fan_split(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[np.int64],
+               split: dict[int, dict[int, NDArray[np.float64]]], ek: Callable
+               ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The non-plane facets with their in-plane edge split at the added points: a fan
+    from the opposite vertex (same orientation, same cells on both sides)."""
+    keys = np.stack([ek(faces[:, [0, 1]]), ek(faces[:, [1, 2]]), ek(faces[:, [2, 0]])], axis=1)
+    hit = np.isin(keys, np.fromiter(split, np.int64, len(split)))
+    if (hit.sum(axis=1) > 1).any():
+        raise MeshingError("a facet between the slices has two edges in one plane")
+    rows = np.flatnonzero(hit.any(axis=1))
+    new_f, new_p = [], []
+    for r in rows:
+        j = int(np.flatnonzero(hit[r])[0])
+        a, b, c = faces[r, j], faces[r, (j + 1) % 3], faces[r, (j + 2) % 3]
+        mids = split[int(keys[r, j])]
+        d = P[b] - P[a]
+        order = sorted(mids, key=lambda q: float(np.dot(P[q] - P[a], d)))
+        chain = [a, *order, b]
+        for x, y in zip(chain[:-1], chain[1:], strict=True):
+            new_f.append((x, y, c))
+            new_p.append(pairs[r])
+    keep = np.ones(len(faces), bool)
+    keep[rows] = False
+    return (np.r_[faces[keep], np.array(new_f, np.int64).reshape(-1, 3)],
+            np.r_[pairs[keep], np.array(new_p, np.int64).reshape(-1, 2)])
 
 
 # ---------------------------------------------------------------------------- step 2: volume
