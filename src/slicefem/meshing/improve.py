@@ -715,8 +715,12 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
 
 #: Rounds of segment splitting per plane (:func:`_segment_points`).
 _SPLIT_ROUNDS = 3
-#: A plane triangle with an angle above this (degrees) opposite a segment gets points on it.
-_FLAT_ANGLE = 120.0
+#: A plane triangle whose longest side is a segment gets points on it when the best min
+#: dihedral angle of a tet on it (:func:`_facet_bound`) is below this (degrees): an angle
+#: above about 165 degrees. Not for less: every point on a contour edge also splits the
+#: boundary triangles beside it into thinner ones (the cylinder phantom with 120 degrees:
+#: min dihedral 28.8 -> 23.9, radius ratio 0.20 -> 0.09).
+_SPLIT_BELOW = 25.0
 
 
 def _refine_plane_split(xy: NDArray[np.float64], seg: NDArray[np.int64], finder: Callable,
@@ -749,7 +753,8 @@ def _segment_points(v: NDArray[np.float64], t: NDArray[np.int64], seg: NDArray[n
 
     Triangle keeps the segments whole (``-YY``: no needles on the walls beside them), so
     a vertex close to a segment gives a flat triangle (an angle near 180 degrees) that
-    bounds every tet on it. For the flattest such triangle of each segment: points on
+    bounds every tet on it. For the flattest such triangle of each segment (where the
+    bound is below :data:`_SPLIT_BELOW`): points on
     the segment at ``d, 2d, 4d, ...`` either side of the vertex's foot (``d`` its distance
     from the segment), so Triangle can close the gap with well-shaped triangles.
     """
@@ -761,7 +766,10 @@ def _segment_points(v: NDArray[np.float64], t: NDArray[np.int64], seg: NDArray[n
     a, b, w = t[i, (j + 1) % 3], t[i, (j + 2) % 3], t[i, j]
     lo, l1, l2 = le[i, j], le[i, (j + 1) % 3], le[i, (j + 2) % 3]
     cos_w = (l1 ** 2 + l2 ** 2 - lo ** 2) / np.maximum(2 * l1 * l2, 1e-300)
-    flat = np.degrees(np.arccos(np.clip(cos_w, -1, 1))) > _FLAT_ANGLE
+    flat = np.degrees(np.arccos(np.clip(cos_w, -1, 1))) > 150.0  # (bound > 40 deg below)
+    if flat.any():
+        flat[flat] = _facet_bound(np.c_[p[flat].reshape(-1, 2),
+                                        np.zeros(3 * int(flat.sum()))].reshape(-1, 3, 3))[1] < _SPLIT_BELOW
     n = len(v)
     skey = {int(k): r for r, k in enumerate(np.minimum(seg[:, 0], seg[:, 1]) * n
                                             + np.maximum(seg[:, 0], seg[:, 1]))}
