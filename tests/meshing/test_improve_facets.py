@@ -125,3 +125,39 @@ def test_fan_split_keeps_the_face_and_its_orientation():
         nn = np.cross(P[mine[:, 1]] - P[mine[:, 0]], P[mine[:, 2]] - P[mine[:, 0]])
         assert (nn @ n0 > 0).all()
         assert np.linalg.norm(nn, axis=1).sum() == pytest.approx(np.linalg.norm(n0), rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def pulp_roof():
+    """Two slices of the hollow tooth around the pulp chamber's roof: the flat cap inside
+    the slab has a vertex close to a contour edge (a 174 deg triangle before splitting)."""
+    from slicefem import phantoms
+    from slicefem.meshing.reconstruct import reconstruct
+    from slicefem.meshing.select import select
+
+    with pytest.warns(Warning):  # the labels with no contour left in the range
+        stack = select(phantoms.get("tooth").stack(), voids=["pulp"], z_range=(18.3, 19.1))
+    return stack, reconstruct(stack).mesh
+
+
+@pytest.mark.slow
+def test_points_on_segments_lift_the_bound_and_keep_the_geometry(pulp_roof, monkeypatch):
+    stack, mesh = pulp_roof
+    planes = imp.slice_planes(mesh, stack)
+
+    def bound_and_walls():
+        P, F, pairs, _, _ = imp._refined_facets(mesh, planes, None, 1.3)
+        z = P[F][:, :, 2]
+        wall = ~(z == z[:, :1]).all(axis=1)
+        return imp._facet_bound(P[F])[1].min(), int((np.unique(F[wall]) >= mesh.n_points).sum())
+
+    with monkeypatch.context() as mp:
+        mp.setattr(imp, "_SPLIT_BELOW", 0.0)
+        b0, w0 = bound_and_walls()
+    b1, w1 = bound_and_walls()
+    assert w0 == 0 and w1 > 0  # the boundary triangles beside the split edges got the points
+    assert b0 < 15 and b1 > imp._SPLIT_BELOW, (b0, b1)
+    out, rep = imp.improve(mesh, stack)
+    assert rep.geometry["kept"] and rep.geometry["added_points"] >= w1
+    assert rep.verification["passed"]
+    assert rep.after["min_dihedral"]["min"] >= rep.before["min_dihedral"]["min"]
