@@ -1192,7 +1192,8 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
 
     A middle layer cannot always exist: a parent whose fixed lower and upper pieces lie
     in two rings that need its middle piece at two different levels (pulp below and
-    enamel above in one ring, dentin below and void above in the other) is left broken.
+    enamel above in one ring, dentin below and void above in the other) is left broken;
+    :func:`middle_layers` then inserts more layers where the pinch is left.
 
     Parameters
     ----------

@@ -84,8 +84,8 @@ class Reconstruction:
     ----------
     mesh : TetMesh
         Positive tets; ``region`` = the stack's label ids; cell data ``slab`` and
-        ``layer`` (0 lower part of its slab, 1 upper part, 2 middle part of a slab cut
-        in three layers); point data ``slice``
+        ``layer`` (0 lower part of its slab, 1 upper part, 2, 3, ... the middle parts
+        of a slab cut in more layers, from below); point data ``slice``
         (slice index, -1 for mid-slab vertices).
     report : dict
         Counts, stage times (s), per-label volumes, tolerance figures.
