@@ -23,6 +23,10 @@ lie inside the mesh: 0 when the cavity stays hollow; see ``void_points``).
 Run ``.venv/bin/python benchmarks/bench_fe_ready.py --quick`` (a few minutes; add
 ``--cases NAME,...`` to choose). Writes ``benchmarks/results/fe_ready[_quick].md``,
 ``.png`` and ``.json`` (or into ``$SLICEFEM_BENCH_OUT``) and prints the markdown.
+``--suite`` runs only the section *hard-case suite after improve* (every
+``slicefem.cases.CASES`` stack and every phantom at its default stack: quality after
+``improve`` against the targets, and whether the contour sampling is within
+``SAMPLING_FACTOR`` of the slice spacing) into ``fe_ready_suite.{md,json}``.
 Timings on a shared machine are noisy; the ratios are measured in the same run.
 """
 
@@ -543,14 +547,124 @@ def plot(rows, path):
         fig.savefig(tmp, format="png")
 
 
+# ----------------------------------------------------------------------------- hard-case suite
+#: The contour sampling counts as "within 5x of the slice spacing" when the median contour
+#: edge and the median slice spacing differ by at most this factor (issue 6: the radius
+#: ratio target applies there only).
+SAMPLING_FACTOR = 5.0
+
+
+def sampling_ratio(stack):
+    """(median contour edge, median slice spacing, the larger over the smaller)."""
+    edges = np.concatenate([np.linalg.norm(np.roll(lp, -1, axis=0) - lp, axis=1)
+                            for sl in stack.slices for lp in sl.loops])
+    e = float(np.median(edges))
+    h = float(np.median(np.diff(stack.z))) if stack.n_slices > 1 else float("nan")
+    return e, h, max(h / e, e / h)
+
+
+def suite_stacks(names=None):
+    """(name, stack): every ``slicefem.cases.CASES`` stack, then the phantoms at their
+    default stacks."""
+    from slicefem import phantoms
+    from slicefem.cases import CASES
+
+    out = [(f"case {k}", c.build) for k, c in CASES.items()]
+    out += [(f"phantom {k}", phantoms.get(k).stack) for k in phantoms.NAMES]
+    if names:
+        out = [o for o in out if any(n in o[0] for n in names)]
+    return out
+
+
+def suite_row(name, stack):
+    """``improve(reconstruct(stack).mesh, stack=stack)`` on one stack: the quality after,
+    against the targets and the bound the kept geometry allows."""
+    from slicefem.meshing.improve import improve
+    from slicefem.meshing.quality import quality_summary
+    from slicefem.meshing.reconstruct import reconstruct
+
+    e, h, ratio = sampling_ratio(stack)
+    row = {"stack": name, "edge": e, "spacing": h, "sampling_ratio": ratio}
+    try:
+        t = time.perf_counter()
+        raw = reconstruct(stack, verify=False).mesh
+        row["t_raw"] = time.perf_counter() - t
+        t = time.perf_counter()
+        imp, rep = improve(raw, stack=stack)
+        row["t_improve"] = time.perf_counter() - t
+    except Exception as err:  # a stack that fails is reported, not fatal
+        row["error"] = f"{type(err).__name__}: {str(err)[:120]}"
+        return row
+    b, a = quality_summary(raw), quality_summary(imp)
+    row.update(n_tets=int(imp.n_tets), raw_min=b["min_dihedral"]["min"], raw_p1=b["min_dihedral"]["p1"],
+               min_dihedral=a["min_dihedral"]["min"], p1_dihedral=a["min_dihedral"]["p1"],
+               min_radius_ratio=a["radius_ratio"]["min"], kept=bool(rep.geometry.get("kept")),
+               verify=None if rep.verification is None else bool(rep.verification["passed"]),
+               bound_radius_ratio=rep.bound.get("radius_ratio"),
+               bound_min_dihedral=min(rep.bound.get("min_dihedral", 180.0), rep.bound.get("min_wedge", 180.0)))
+    within = ratio <= SAMPLING_FACTOR
+    row["missed"] = [k for k, bad in (("min", row["min_dihedral"] < 10), ("p1", row["p1_dihedral"] < 25),
+                                      ("rr", within and row["min_radius_ratio"] < 0.1)) if bad]
+    return row
+
+
+def suite_table(rows):
+    lines = ["| stack | contour edge / slice spacing (ratio) | tets | raw min / 1% dih. (°) | "
+             "improved min dih. (°) | 1% dih. (°) | min radius ratio | kept geometry allows: rr / min dih. (°) | "
+             "geometry kept, verify | raw s | improve s (× raw) | misses |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        head = f"| {r['stack']} | {r['edge']:.3g} / {r['spacing']:.3g} ({r['sampling_ratio']:.2f}) |"
+        if "error" in r:
+            lines.append(head + f" failed: {r['error']} |" + " |" * 9)
+            continue
+        lines.append(
+            head + f" {r['n_tets']} | {r['raw_min']:.2f} / {r['raw_p1']:.2f} | {r['min_dihedral']:.2f} | "
+            f"{r['p1_dihedral']:.2f} | {r['min_radius_ratio']:.3g} | "
+            f"{r['bound_radius_ratio']:.3g} / {r['bound_min_dihedral']:.2f} | "
+            f"{fmt(r['kept'])}, {fmt(r['verify'])} | {r['t_raw']:.2f} | {r['t_improve']:.2f} "
+            f"({r['t_improve'] / max(r['t_raw'], 1e-9):.0f}×) | {', '.join(r['missed']) or '—'} |")
+    return "\n".join(lines)
+
+
+def run_suite(names, out_dir):
+    """The section "hard-case suite after improve": one row per stack (see ``suite_row``)."""
+    from slicefem._atomic import atomic_path
+
+    rows, t_all = [], time.perf_counter()
+    for name, build in suite_stacks(names):
+        print(f"# {name}", file=sys.stderr, flush=True)
+        rows.append(suite_row(name, build()))
+    text = ("# FE-ready meshes: hard-case suite after improve\n\n"
+            "`improve(reconstruct(stack).mesh, stack=stack)` on every `slicefem.cases.CASES` "
+            "stack and every phantom at its default stack (geometry kept, verified). Targets "
+            "(issue 6): min dihedral >= 10°, 1st percentile >= 25°, and min radius ratio >= 0.1 "
+            f"where the median contour edge is within {SAMPLING_FACTOR:g}× of the median slice "
+            "spacing. *Misses*: the targets not reached (rr only counted within the sampling "
+            "factor). *Kept geometry allows*: `geometric_bound` (best radius ratio / min "
+            "dihedral, the sharpest wedge included, a tet on the worst kept facet can have).\n\n"
+            + suite_table(rows) + f"\n\nWhole run: {time.perf_counter() - t_all:.0f} s.\n")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / "fe_ready_suite.md") as tmp:
+        tmp.write_text(text)
+    with atomic_path(out_dir / "fe_ready_suite.json") as tmp:
+        tmp.write_text(json.dumps(rows, indent=1, default=str))
+    print(text)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="small inputs, a few minutes")
     ap.add_argument("--cases", help="comma-separated substrings of the stacks to run")
     ap.add_argument("--tolerance-only", action="store_true",
                     help="only the raw mesh and the tolerance rows (files *_tolerance*)")
+    ap.add_argument("--suite", action="store_true",
+                    help="only the hard-case suite after improve (files fe_ready_suite.*)")
     args = ap.parse_args(argv)
     out_dir = Path(os.environ.get("SLICEFEM_BENCH_OUT", ROOT / "benchmarks" / "results"))
+    if args.suite:
+        return run_suite(args.cases.split(",") if args.cases else None, out_dir)
     stem = "fe_ready_quick" if args.quick else "fe_ready"
     if args.tolerance_only:
         stem = stem.replace("fe_ready", "fe_ready_tolerance")
