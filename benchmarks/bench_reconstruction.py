@@ -42,6 +42,14 @@ def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and of its children that have ended (the
+    reconstruction's forked workers)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _status_mib(key: str) -> float:
     with open("/proc/self/status") as fh:
         for line in fh:
@@ -119,9 +127,9 @@ def worker(spec: dict) -> dict:
         if best_base is None or base["total"] < best_base["total"]:
             best_base = base
         try:
-            c0 = time.process_time()
+            c0 = _cpu()
             rec = reconstruct(stack, verify=False)
-            rec.report["times"]["cpu"] = time.process_time() - c0
+            rec.report["times"]["cpu"] = _cpu() - c0
         except Exception as err:  # report, do not hide
             out["error"] = f"{type(err).__name__}: {err}"
             out["baseline"] = best_base
@@ -139,6 +147,8 @@ def worker(spec: dict) -> dict:
     # peak of the baseline and the reconstruction(s) alone, before verify and the raster
     # pipeline add theirs
     out["peak_rss_reconstruct_mib"] = _rss_mib()
+    # the largest peak of a forked worker (its pages shared with this process count too)
+    out["peak_rss_workers_mib"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     # verify's own peak (the mesh included): the kernel's high-water mark reset before it
     hwm = _reset_peak_rss()
     t0, c0 = time.perf_counter(), time.process_time()
@@ -447,7 +457,11 @@ def main(argv: list[str] | None = None) -> int:
           "of 2 runs for inputs up to 20k points; the bare CGAL Delaunay (lower bound) is "
           "measured in the same process on the same stack. `ratio` = reconstruct total / bare "
           "CGAL (target ≤ 3); `ratio of CPU s` divides process CPU times instead (robust when "
-          "other jobs share the cores). verify is run separately after the reconstruction. "
+          "other jobs share the cores; the reconstruction's CPU includes its forked workers', "
+          "so on two cores its wall time can be about half its CPU time). The reconstruction "
+          "runs with its default `workers=0` (both cores from 4,000 to 150,000 slice "
+          "points); its stage times then add up both processes' times. verify is run "
+          "separately after the reconstruction. "
           "Each worker process first reconstructs and verifies the small `y_split` case "
           "(loading the numba kernels from their on-disk cache; "
           f"{_warm_up_range(results)} s per process) before any clock runs.",

@@ -3,7 +3,9 @@ exact: every case in :data:`slicefem.cases.CASES`, the phantoms, the tooth at 96
 points per contour and 160 random nested stacks (seeds 0-19 × scaled/rotated/shifted ×
 2/3 labels). Prints one digest per input and a digest of them all.
 
-    PYTHONPATH=src python benchmarks/hash_meshes.py [OUT.json]
+    PYTHONPATH=src python benchmarks/hash_meshes.py [OUT.json] [--workers N]
+
+``--workers 2`` forces the parallel path (``reconstruct(workers=2)``) on every input.
 """
 
 from __future__ import annotations
@@ -46,17 +48,23 @@ def corpus():  # noqa: ANN201
 
 
 def main(argv: list[str]) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out", nargs="?")
+    ap.add_argument("--workers", type=int, default=0)
+    args = ap.parse_args(argv)
     out = {}
     for key, build in corpus():
         try:
-            out[key] = _digest(reconstruct(build(), verify=False).mesh)
+            out[key] = _digest(reconstruct(build(), verify=False, workers=args.workers).mesh)
         except Exception as e:  # noqa: BLE001 - a failure is part of the output
             out[key] = f"{type(e).__name__}: {e}"[:120]
         print(key, out[key], flush=True)
     total = hashlib.sha256(json.dumps(out, sort_keys=True).encode()).hexdigest()[:16]
     print(f"{len(out)} inputs, all: {total}")
-    if argv:
-        with open(argv[0], "w") as f:
+    if args.out:
+        with open(args.out, "w") as f:
             json.dump(out, f, indent=0, sort_keys=True)
     return 0
 

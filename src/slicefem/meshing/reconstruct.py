@@ -43,6 +43,13 @@ from slicefem.meshing._classify import (
     nested_solids,
 )
 from slicefem.meshing._graph import components
+from slicefem.meshing._parallel import (
+    Children,
+    attempt,
+    auto_workers,
+    balanced_chunks,
+    map_shared,
+)
 from slicefem.meshing._repair import (
     LOWER_EDGES,
     UPPER_EDGES,
@@ -225,7 +232,7 @@ def reconstruct(
     levels: str | int = "auto",
     progress: bool = False,
     verify: bool = True,
-    workers: int = 1,
+    workers: int = 0,
     smooth: bool = False,
     _debug: dict | None = None,
 ) -> Reconstruction:
@@ -253,10 +260,15 @@ def reconstruct(
     verify : bool, default: True
         Run :func:`slicefem.meshing.verify.verify` (when that module is present) and
         raise :class:`VerificationError` if a property fails.
-    workers : int, default: 1
-        Processes for the slab Delaunay triangulations (slabs are independent); 0 means
-        ``min(2, cpu count)`` for stacks with many points. The result does not depend on
-        it (measured: no gain on a loaded 2-core machine, so off by default).
+    workers : int, default: 0
+        Processes: 1 runs everything here; ``n`` > 1 shares the slab Delaunay
+        triangulations and the slice classifications out among this process and
+        ``n - 1`` forked children, and runs the per-slab stage (tet classification,
+        repair, pieces) in ``n`` chunks of slabs at the same time (:mod:`._parallel`);
+        0 (auto) means 2 on a machine with two cores for stacks whose slice points
+        number in :data:`PARALLEL_POINTS`, else 1. The mesh and the report's
+        figures do not depend on it (the per-stage times then add up the processes'
+        times). Ignored (1) with ``_debug``.
     smooth : bool, default: False
         Spec §4.6: move the cut vertices of two-layer slabs along their cross edges
         towards the zero of the interpolated signed distances to the surface they cross
@@ -319,35 +331,29 @@ def reconstruct(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n_slabs, desc="slabs", unit="slab", leave=False)
+    n_workers = 1 if _debug is not None else auto_workers(
+        workers, sum(len(s.xy) for s in S), PARALLEL_POINTS)
     while True:
         todo = sorted(dirty)
-        for k, tets in zip(todo, _delaunay_slabs([_slab_points(S, z, k) for k in todo],
-                                                 workers)):
-            slab_tets[k] = _split_tets(tets, len(S[k].xy))
-            if bar is not None and rounds == 0:
-                bar.update(1)
+        for k, tets in zip(todo, _delaunay_slabs(S, z, todo, n_workers)):
+            slab_tets[k] = tets
+        if bar is not None and rounds == 0:
+            bar.update(len(todo))
         tc = time.perf_counter()
         split: dict[int, NDArray[np.int64]] = {}
         conflict = None
-        for k in range(stack.n_slices):
-            if classes[k] is not None and not ({k - 1, k} & dirty):
-                continue
-            nk = len(S[k].xy)
-            faces = []
-            if k < n_slabs:
-                kind, v, _ = slab_tets[k]
-                faces.append(v[kind == 3, :3])
-            if k > 0:
-                nA = len(S[k - 1].xy)
-                kind, v, _ = slab_tets[k - 1]
-                faces.append(v[kind == 1, 1:] - nA)
-            C = classify_slice(faces[-1] if k == n_slabs else faces[0], S[k].xy, S[k].edges,
-                               S[k].tri, S[k].tri_fill, stack.slices[k], R, solids[k])
-            if len(faces) == 2:
-                other = np.sort(np.unique(_tri_key_sorted(faces[1], nk)))
-                if not np.array_equal(other, C.tri_key):
-                    conflict = k
-                    break
+        need = [k for k in range(stack.n_slices)
+                if classes[k] is None or ({k - 1, k} & dirty)]
+        # each slice on its own (an error is raised where the loop below reaches it)
+        found = map_shared(lambda k: attempt(_classify, k, S, slab_tets, stack, solids[k]),
+                           need, [len(S[k].xy) for k in need], n_workers)
+        for k, res in zip(need, found):
+            if isinstance(res, BaseException):
+                raise res
+            C, agree = res
+            if not agree:
+                conflict = k
+                break
             classes[k] = C
             if len(C.missing):
                 split[k] = C.missing
@@ -395,119 +401,57 @@ def reconstruct(
     per_slab = []
     t_sub = 0.0
     t_repair = 0.0
+    three = levels == "auto"
+    base = n_points
+    # The slabs are chained only by ``touch`` (slice vertices that the slab below
+    # touches with an intermediate region) and by the numbering of the cut vertices.
+    # With workers, each later chunk of slabs runs ahead in a child from an empty
+    # ``touch`` (numbering from ``base``); a slab's result stands where its ``touch`` was
+    # right (once one is, the rest of its chunk is), else it is redone here.
+    parts = balanced_chunks([len(t[0]) for t in slab_tets], n_workers)
+    ahead: dict[int, tuple] = {}
     touch = np.zeros(len(S[0].xy), bool)
     to_smooth = []  # per two-layer slab: (cut vertex ids, a, b, target λ), smooth=True
-    for k in range(n_slabs):
-        tc = time.perf_counter()
-        nA = len(S[k].xy)
-        CA, CB = classes[k], classes[k + 1]
-        kind, v, odd = slab_tets[k]
-        slab_tets[k] = None
-        c1, c2 = _carrier_classes(kind, v, nA, CA, CB)
-        flat = _flat(_slab_points(S, z, k), v)
-        # nested solids U_1 ⊇ U_2 ⊇ ... : carrier table per level, intersected downwards
-        lower = np.zeros((R, len(kind)), bool)
-        upper = np.zeros((R, len(kind)), bool)
-        n_inter = 0
-        blocked = np.zeros((R, len(kind)), bool)
-        for j in range(R):
-            inter = _inter(_components(kind, v, nA, c1, c2, CA, CB, j), v)
-            lo, up = _keep_table(c1[j], c2[j])
-            # Slivers (near-coplanar parents, e.g. parallel contour edges of scaled
-            # contours) would give sub-tets of rounding-level volume of either sign. One
-            # whose carriers are both contour simplices is free on both sides and touches
-            # the slices only along them: drop it (the surface takes its inner faces).
-            peel = flat & (c1[j] == CONTOUR) & (c2[j] == CONTOUR)
-            blocked[j] = inter | peel
-            lo &= ~blocked[j]
-            up &= ~blocked[j]
-            if j:
-                lo &= lower[j - 1]
-                up &= upper[j - 1]
-            lower[j], upper[j] = lo, up
-            n_inter += int(inter.sum()) if j == 0 else 0
-        n_peel = int((flat & ~(lower[0] | upper[0])).sum())
-        level_lower = lower.sum(0)
-        level_upper = upper.sum(0)
-        tr = time.perf_counter()
-        n_touch = _separate_touching(kind, v, nA, level_lower, c1, blocked, touch)
-        rep, level_mid = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
-                                 np.concatenate([CA.vert_cls, CB.vert_cls], axis=1), touch,
-                                 three=levels == "auto")
-        n_layers = 2 + len(level_mid)
-        rep["layers"] = n_layers
-        t_repair += time.perf_counter() - tr
-        touch = _touching_vertices(kind, v, nA, level_upper, c2, len(S[k + 1].xy))
-        rep["touching_pieces_moved"] = n_touch
-        lower, upper = level_lower > 0, level_upper > 0
-        n_flat_kept = int((flat & (lower | upper)).sum())
-        t_classify += time.perf_counter() - tc
-        ts = time.perf_counter()
-        used = np.flatnonzero(lower | upper)
-        # cut vertices: one per cross edge of a kept tet
-        cross = cross_edges(kind[used], v[used])          # (u, 4, 2), -1 padded
-        valid = cross[..., 0] >= 0
-        ck = cross[..., 0] * (np.int64(1) << 32) + cross[..., 1]
-        uk, inv = np.unique(ck[valid], return_inverse=True)
-        cut = np.full(cross.shape[:2], -1, np.int64)
-        cut[valid] = n_points + inv
-        ea, eb = uk >> 32, uk & ((np.int64(1) << 32) - 1)
-        pa = np.c_[S[k].xy, np.full(nA, z[k])]
-        pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
-        # the first cut plane, λ = 1/n
-        mid = pa[ea] + (pb[eb - nA] - pa[ea]) / n_layers
-        mid[:, 2] = z[k] + (z[k + 1] - z[k]) / n_layers
-        # global ids of slab vertices
-        g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
-        vg = g[v[used]]
-        cut_all = np.full((len(kind), 4), -1, np.int64)
-        cut_all[used] = cut
-        vg_all = np.zeros((len(kind), 4), np.int64)
-        vg_all[used] = vg
-        if smooth and not level_mid:
-            lam = target_lambda(stack.slices[k], stack.slices[k + 1], pa[ea, :2],
-                                pb[eb - nA, :2], CA.vert_cls[:, ea], CB.vert_cls[:, eb - nA])
-            sel = np.flatnonzero(~np.isnan(lam))
-            to_smooth.append((n_points + sel, pa[ea[sel]], pb[eb[sel] - nA], lam[sel]))
-        if not level_mid:
-            sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
-            reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
-        else:
-            # n layers (R4): cuts at 1/n, then the part above as a slab of n - 1 layers
-            lev = [level_lower, *level_mid, level_upper]
-            sub, parent, li, planes = pieces_layers(kind, vg_all, cut_all,
-                                                    [x > 0 for x in lev], odd, n_points,
-                                                    n_points + len(mid))
-            reg = np.choose(li, [x[parent] for x in lev])
-            # layer ids: 0 lower, 1 upper, 2, 3, ... the middle layers from below
-            layer = np.where(li == n_layers - 1, 1, np.where(li == 0, 0, li + 1)).astype(np.int8)
-            new = [mid]
-            for i, e in enumerate(planes):
-                # plane (i + 2)/n: 1/(n - i - 1) of the way from the plane below up
-                below = np.concatenate(new)[e[:, 0] - n_points]
-                q = below + (pb[e[:, 1] - offsets[k + 1]] - below) / (n_layers - i - 1)
-                q[:, 2] = z[k] + (i + 2) * (z[k + 1] - z[k]) / n_layers
-                new.append(q)
-            mid = np.concatenate(new)
-        if _debug is not None:
-            _debug.setdefault("slabs", []).append(dict(
-                kind=kind, v=g[v], cut=cut_all, c1=c1, c2=c2,
-                level_lower=level_lower, level_upper=level_upper, level_mid=level_mid,
-                flat=flat, sub=sub, parent=parent, layer=layer, first_point=n_points))
-        pts.append(mid)
-        n_points += len(mid)
-        _append(out_tets, sub)
-        _append(out_region, reg)
-        _append(out_layer, layer)
-        n_sub.append(len(sub))
-        del sub, reg, layer, parent
-        per_slab.append({"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
-                         "kept_whole": int((lower & upper).sum()),
-                         "cut": int((lower ^ upper).sum()), "inter_component": n_inter,
-                         "tets": n_sub[-1], "slivers_dropped": n_peel,
-                         "slivers_kept": n_flat_kept,
-                         **rep})
-        t_sub += time.perf_counter() - ts
+    sm = stack if smooth else None
+    with Children([lambda r=r: _slab_chunk(r, S, z, classes, slab_tets, R, three, offsets, base,
+                                           sm)
+                   for r in parts[1:]]) as kids:
+        for k in range(n_slabs):
+            for i, r in enumerate(parts[1:]):
+                if r.start == k:
+                    got = kids.result(i)
+                    if isinstance(got, BaseException):
+                        raise got
+                    ahead = {kk: (tk, pk) for kk, tk, pk in got}
+                    del got
+            guess = ahead.pop(k, None)
+            if guess is not None and np.array_equal(guess[0], touch):
+                p = guess[1]
+                if isinstance(p, BaseException):
+                    raise p
+                slab_tets[k] = None
+            else:
+                p = _slab_stage(k, S, z, classes, slab_tets, R, three, offsets, n_points, touch,
+                                sm, _debug is not None)
+            sub = p.sub
+            if p.first_point != n_points:  # cut vertices numbered from ``base`` in a child
+                sub = np.where(sub >= base, sub + (n_points - p.first_point), sub)
+            if p.smooth is not None:
+                to_smooth.append((p.smooth[0] + (n_points - p.first_point), *p.smooth[1:]))
+            touch = p.touch
+            t_classify += p.t_classify
+            t_repair += p.t_repair
+            t_sub += p.t_sub
+            if p.debug is not None:
+                _debug.setdefault("slabs", []).append(p.debug)
+            pts.append(p.mid)
+            n_points += len(p.mid)
+            _append(out_tets, sub)
+            _append(out_region, p.reg)
+            _append(out_layer, p.layer)
+            n_sub.append(len(sub))
+            per_slab.append(p.info)
+            del sub, p, guess
     times["classify"] = t_classify - t_repair
     times["repair"] = t_repair
     ts = time.perf_counter()
@@ -571,6 +515,152 @@ def reconstruct(
     times["total"] = time.perf_counter() - t0
     report["times"] = times
     return Reconstruction(mesh, report, verification)
+
+
+@dataclass(slots=True)
+class _SlabPieces:
+    """What :func:`_slab_stage` makes of one slab."""
+
+    sub: NDArray[np.int64]      # its tets (global ids; cut vertices from ``first_point``)
+    reg: NDArray[np.int64]
+    layer: NDArray[np.int8]
+    mid: NDArray[np.float64]    # its cut vertices
+    first_point: int
+    touch: NDArray[np.bool_]    # for the next slab (:func:`_touching_vertices`)
+    info: dict
+    t_classify: float           # repair included
+    t_repair: float
+    t_sub: float
+    smooth: tuple | None        # (cut vertex ids, a, b, target λ) with ``smooth``
+    debug: dict | None
+
+
+def _slab_stage(k, S, z, classes, slab_tets, R, three, offsets, first_point,  # noqa: ANN001, ANN202
+                touch, sm, debug):
+    """Classification, components, repair and pieces of slab ``k`` (its Delaunay tets
+    are taken out of ``slab_tets``). ``touch`` marks the slice-k vertices that the slab
+    below touches with an intermediate region; the cut vertices get ids from
+    ``first_point`` on. ``sm``: the stack with ``smooth=True``, else None."""
+    tc = time.perf_counter()
+    n_points = first_point
+    nA = len(S[k].xy)
+    CA, CB = classes[k], classes[k + 1]
+    kind, v, odd = slab_tets[k]
+    slab_tets[k] = None
+    c1, c2 = _carrier_classes(kind, v, nA, CA, CB)
+    flat = _flat(_slab_points(S, z, k), v)
+    # nested solids U_1 ⊇ U_2 ⊇ ... : carrier table per level, intersected downwards
+    lower = np.zeros((R, len(kind)), bool)
+    upper = np.zeros((R, len(kind)), bool)
+    n_inter = 0
+    blocked = np.zeros((R, len(kind)), bool)
+    for j in range(R):
+        inter = _inter(_components(kind, v, nA, c1, c2, CA, CB, j), v)
+        lo, up = _keep_table(c1[j], c2[j])
+        # Slivers (near-coplanar parents, e.g. parallel contour edges of scaled
+        # contours) would give sub-tets of rounding-level volume of either sign. One
+        # whose carriers are both contour simplices is free on both sides and touches
+        # the slices only along them: drop it (the surface takes its inner faces).
+        peel = flat & (c1[j] == CONTOUR) & (c2[j] == CONTOUR)
+        blocked[j] = inter | peel
+        lo &= ~blocked[j]
+        up &= ~blocked[j]
+        if j:
+            lo &= lower[j - 1]
+            up &= upper[j - 1]
+        lower[j], upper[j] = lo, up
+        n_inter += int(inter.sum()) if j == 0 else 0
+    n_peel = int((flat & ~(lower[0] | upper[0])).sum())
+    level_lower = lower.sum(0)
+    level_upper = upper.sum(0)
+    tr = time.perf_counter()
+    n_touch = _separate_touching(kind, v, nA, level_lower, c1, blocked, touch)
+    rep, level_mid = _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked,
+                             np.concatenate([CA.vert_cls, CB.vert_cls], axis=1), touch,
+                             three=three)
+    n_layers = 2 + len(level_mid)
+    rep["layers"] = n_layers
+    t_repair = time.perf_counter() - tr
+    touch_out = _touching_vertices(kind, v, nA, level_upper, c2, len(S[k + 1].xy))
+    rep["touching_pieces_moved"] = n_touch
+    lower, upper = level_lower > 0, level_upper > 0
+    n_flat_kept = int((flat & (lower | upper)).sum())
+    t_classify = time.perf_counter() - tc
+    ts = time.perf_counter()
+    used = np.flatnonzero(lower | upper)
+    # cut vertices: one per cross edge of a kept tet
+    cross = cross_edges(kind[used], v[used])          # (u, 4, 2), -1 padded
+    valid = cross[..., 0] >= 0
+    ck = cross[..., 0] * (np.int64(1) << 32) + cross[..., 1]
+    uk, inv = np.unique(ck[valid], return_inverse=True)
+    cut = np.full(cross.shape[:2], -1, np.int64)
+    cut[valid] = n_points + inv
+    ea, eb = uk >> 32, uk & ((np.int64(1) << 32) - 1)
+    pa = np.c_[S[k].xy, np.full(nA, z[k])]
+    pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
+    # the first cut plane, λ = 1/n
+    mid = pa[ea] + (pb[eb - nA] - pa[ea]) / n_layers
+    mid[:, 2] = z[k] + (z[k + 1] - z[k]) / n_layers
+    # global ids of slab vertices
+    g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
+    vg = g[v[used]]
+    cut_all = np.full((len(kind), 4), -1, np.int64)
+    cut_all[used] = cut
+    vg_all = np.zeros((len(kind), 4), np.int64)
+    vg_all[used] = vg
+    to_smooth = None
+    if sm is not None and not level_mid:
+        lam = target_lambda(sm.slices[k], sm.slices[k + 1], pa[ea, :2],
+                            pb[eb - nA, :2], CA.vert_cls[:, ea], CB.vert_cls[:, eb - nA])
+        sel = np.flatnonzero(~np.isnan(lam))
+        to_smooth = (n_points + sel, pa[ea[sel]], pb[eb[sel] - nA], lam[sel])
+    if not level_mid:
+        sub, parent, layer = pieces(kind, vg_all, cut_all, lower, upper, odd)
+        reg = np.where(layer == 0, level_lower[parent], level_upper[parent])
+    else:
+        # n layers (R4): cuts at 1/n, then the part above as a slab of n - 1 layers
+        lev = [level_lower, *level_mid, level_upper]
+        sub, parent, li, planes = pieces_layers(kind, vg_all, cut_all,
+                                                [x > 0 for x in lev], odd, n_points,
+                                                n_points + len(mid))
+        reg = np.choose(li, [x[parent] for x in lev])
+        # layer ids: 0 lower, 1 upper, 2, 3, ... the middle layers from below
+        layer = np.where(li == n_layers - 1, 1, np.where(li == 0, 0, li + 1)).astype(np.int8)
+        new = [mid]
+        for i, e in enumerate(planes):
+            # plane (i + 2)/n: 1/(n - i - 1) of the way from the plane below up
+            below = np.concatenate(new)[e[:, 0] - n_points]
+            q = below + (pb[e[:, 1] - offsets[k + 1]] - below) / (n_layers - i - 1)
+            q[:, 2] = z[k] + (i + 2) * (z[k + 1] - z[k]) / n_layers
+            new.append(q)
+        mid = np.concatenate(new)
+    dbg = None
+    if debug:
+        dbg = dict(kind=kind, v=g[v], cut=cut_all, c1=c1, c2=c2,
+                   level_lower=level_lower, level_upper=level_upper, level_mid=level_mid,
+                   flat=flat, sub=sub, parent=parent, layer=layer, first_point=n_points)
+    info = {"slab": k, "points": int(len(pa) + len(pb)), "delaunay_tets": int(len(kind)),
+            "kept_whole": int((lower & upper).sum()),
+            "cut": int((lower ^ upper).sum()), "inter_component": n_inter,
+            "tets": len(sub), "slivers_dropped": n_peel,
+            "slivers_kept": n_flat_kept,
+            **rep}
+    return _SlabPieces(sub, reg, layer, mid, first_point, touch_out, info, t_classify, t_repair,
+                       time.perf_counter() - ts, to_smooth, dbg)
+
+
+def _slab_chunk(r, S, z, classes, slab_tets, R, three, offsets, first, sm):  # noqa: ANN001, ANN201
+    """Yield ``(k, touch, pieces or the exception)`` of :func:`_slab_stage` for the slabs
+    ``k`` in the range ``r``, from an empty ``touch`` and cut vertices numbered from
+    ``first`` (a worker's chunk, run ahead of the parent: see :func:`reconstruct`)."""
+    touch = np.zeros(len(S[r.start].xy), bool)
+    for k in r:
+        p = attempt(_slab_stage, k, S, z, classes, slab_tets, R, three, offsets, first, touch,
+                    sm, False)
+        yield k, touch, p
+        if isinstance(p, BaseException):
+            return
+        touch, first = p.touch, first + len(p.mid)
 
 
 def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch=None,  # noqa: ANN001, ANN202
@@ -770,25 +860,44 @@ def _append(out: NDArray, rows: NDArray) -> None:
     out[n:] = rows
 
 
-#: Below this many slab points in total, the slab triangulations run in-process.
-PARALLEL_MIN_POINTS = 60_000
+#: Slice points in total for which ``workers=0`` uses two processes: from 4,000 (smaller
+#: stacks gain too little), below 150,000 (memory: the 200k-point tooth peaked at 2.2 GB
+#: in the parent alone with two, against the 2 GB target; the 100k one at 0.84 GB, the
+#: worker's own pages at most 0.16 GB).
+PARALLEL_POINTS = (4_000, 150_000)
 
 
-def _delaunay_slabs(point_sets, workers):  # noqa: ANN001, ANN202
-    """:func:`delaunay_3` of each point set, in a process pool when worth it."""
-    import os
+def _classify(k: int, S: list[SlicePoints], slab_tets: list, stack: ContourStack,  # noqa: ANN202
+              solids: Any):
+    """:func:`classify_slice` of slice ``k`` from the faces of the slab above it (the
+    last slice: below it), and whether the slab below it (if both exist) has the same
+    triangles in the slice."""
+    n_slabs = len(slab_tets)
+    faces = []
+    if k < n_slabs:
+        kind, v, _ = slab_tets[k]
+        faces.append(v[kind == 3, :3])
+    if k > 0:
+        kind, v, _ = slab_tets[k - 1]
+        faces.append(v[kind == 1, 1:] - len(S[k - 1].xy))
+    C = classify_slice(faces[-1] if k == n_slabs else faces[0], S[k].xy, S[k].edges,
+                       S[k].tri, S[k].tri_fill, stack.slices[k], stack.n_regions, solids)
+    if len(faces) < 2:
+        return C, True
+    other = np.sort(np.unique(_tri_key_sorted(faces[1], len(S[k].xy))))
+    return C, bool(np.array_equal(other, C.tri_key))
 
-    total = sum(len(p) for p in point_sets)
-    if not workers:
-        workers = min(2, os.cpu_count() or 1) if total >= PARALLEL_MIN_POINTS else 1
-    if workers <= 1 or len(point_sets) < 2:
-        return [delaunay_3(p) for p in point_sets]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
 
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        return list(pool.map(delaunay_3, point_sets, chunksize=max(1, len(point_sets) // (4 * workers))))
+def _slab_delaunay(S: list[SlicePoints], z: NDArray[np.float64], k: int):  # noqa: ANN202
+    """:func:`_split_tets` of the 3D Delaunay triangulation of slab ``k``."""
+    return _split_tets(delaunay_3(_slab_points(S, z, k)), len(S[k].xy))
+
+
+def _delaunay_slabs(S: list[SlicePoints], z: NDArray[np.float64], todo: list[int],
+                    workers: int) -> list:
+    """:func:`_slab_delaunay` of the slabs ``todo``, in ``workers`` processes."""
+    return map_shared(lambda k: _slab_delaunay(S, z, k), todo,
+                      [len(S[k].xy) + len(S[k + 1].xy) for k in todo], workers)
 
 
 def _tri_key_sorted(t, n):  # noqa: ANN001, ANN202
