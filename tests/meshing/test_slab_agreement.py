@@ -77,18 +77,17 @@ def test_a_slab_that_disagrees_is_an_error_naming_the_slice(monkeypatch):
     # relabel two slice-1 points in the lower slab's tets: its faces on slice 1 are no
     # longer the upper slab's
     rc = sys.modules["slicefem.meshing.reconstruct"]
-    real = rc._delaunay_slabs
+    real = rc._slab_delaunay
 
-    def swapped(point_sets, workers):
-        out = real(point_sets, workers)
-        if len(point_sets) == 2:       # the first round: slabs 0 and 1
-            nA = int((point_sets[0][:, 2] == point_sets[0][0, 2]).sum())
-            t = out[0].copy()
-            i, j = nA, nA + 5
-            out[0] = np.where(t == i, j, np.where(t == j, i, t))
-        return out
+    def swapped(S, z, k):  # noqa: ANN001, ANN202
+        if k != 0:
+            return real(S, z, k)
+        nA = len(S[0].xy)
+        t = rc.delaunay_3(rc._slab_points(S, z, 0))
+        i, j = nA, nA + 5
+        return rc._split_tets(np.where(t == i, j, np.where(t == j, i, t)), nA)
 
-    monkeypatch.setattr(rc, "_delaunay_slabs", swapped)
+    monkeypatch.setattr(rc, "_slab_delaunay", swapped)
     st = CASES["cone"].stack()
     st = type(st).from_arrays(st.z[:3], [[lp for lp in s.loops] for s in st.slices[:3]])
     with pytest.raises(MeshingError, match=r"slice 1 \(z=.*disagree"):
