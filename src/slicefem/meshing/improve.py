@@ -25,10 +25,14 @@ is given; run on the best candidates in turn, not on every one) is kept:
    child processes (two side by side on big inputs), and a cell where it fails, crashes
    or runs past its time gets TetGen ``-pYq`` with the facets kept as they are (the
    report lists these fallbacks). Void cells have no tets and are not meshed.
-3. **Smooth interior vertices** (not on any facet): an independent set at a time, a move
-   is kept only where the worst dihedral angle of the vertex star gets better; then the
-   movable vertices of the poor tets are each placed where their star's worst angle is
-   largest (:func:`optimise_worst`, a direct search).
+3. **Place, then flips and smoothing in rounds** on the mesher's output: the movable
+   vertices of the poor tets placed where their star's worst angle is largest
+   (:func:`optimise_worst`, a direct search), then
+   :func:`slicefem.meshing._optimise.optimise`: edge removals and 2-3 flips driven by the
+   worst dihedral angle, interior vertices smoothed (an independent set at a time, a
+   move kept only where the star's worst angle and its shortfall below 30° do not get
+   worse; :func:`smooth_interior`) and placed again, in rounds; points added inside
+   slice-plane facets slide in their plane.
 
 The boundary's own triangles limit what any tet touching them can reach: a needle
 boundary triangle (contours sampled much finer than the slice spacing) forces a poor tet.
@@ -1595,28 +1599,21 @@ def improve(
         steps.append({"name": "planes", "accepted": False, "reason": str(err)[:300], "time_s": 0.0})
 
     def polish(m: TetMesh, name: str) -> None:
-        """Smooth a candidate; keep the better of the two."""
+        """The poor tets' vertices placed (:func:`optimise_worst`), then flips and
+        smoothing in rounds; the mesher's output and the result are the candidates.
+
+        (The smoothing passes run before as candidates of their own, target 0 and 30 deg,
+        gained nothing the rounds do not reach: y_split, two_to_two, merge min / 1%
+        13.59/20.95, 10.57/20.77, 18.03/20.94 against 13.71/20.79, 10.57/20.50,
+        13.55/20.78; the quick tooth 1.94/10.67 against 1.94/10.74. Without the placing
+        first the tooth's worst tet stays at 1.38 deg.)"""
         candidates.append((m, steps[-1]))
         if max_steps > 0:
             fixed, planar = _movable(mesh, m, planes)
-            # Worst angle first; then also the star's shortfall below 30 deg (lifts the
-            # 1st percentile, sometimes at the cost of the very worst tet): both are kept.
-            for tag, target in (("+smooth", 0.0), ("+smooth30", 30.0)):
-                sm = attempt(name + tag, lambda target=target: smooth_interior(
-                    m, fixed, sweeps=max_steps, planar=planar, target=target))
-                if sm is not None:
-                    candidates.append((sm, steps[-1]))
-            # Then the poor tets' vertices, each placed where its star is best.
-            if sm is not None:
-                so = attempt(name + "+smooth30+place", lambda sm=sm: optimise_worst(
-                    sm, fixed, planar=planar, rounds=max_steps))
-                if so is not None:
-                    candidates.append((so, steps[-1]))
-            # Then flips and smoothing in rounds, from the best candidate so far.
             optimise = importlib.import_module("slicefem.meshing._optimise").optimise
-            start = max(candidates, key=lambda c: score(c[1]))[0]
             fl = attempt(name + "+flip", lambda: optimise(
-                start, constraint_faces(start, planes)[0], fixed, planar=planar, rounds=max_steps))
+                optimise_worst(m, fixed, planar=planar, rounds=max_steps),
+                constraint_faces(m, planes)[0], fixed, planar=planar, rounds=max_steps))
             if fl is not None:
                 candidates.append((fl, steps[-1]))
 
