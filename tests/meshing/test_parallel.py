@@ -119,10 +119,13 @@ def test_map_shared_raises_the_first_error_in_item_order():
         map_shared(f, [0, 1, 3, 4, 5], [1] * 5, 2)
 
 
-def test_auto_workers():
+def test_auto_workers(monkeypatch):  # noqa: ANN001
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.9, 0.9, 0.9))
     assert auto_workers(0, 10, (100, 1000)) == 1
     assert auto_workers(0, 100, (100, 1000)) == min(2, _parallel.cores())
     assert auto_workers(0, 1000, (100, 1000)) == 1
+    monkeypatch.setattr(os, "getloadavg", lambda: (_parallel.cores() - 0.4,) * 3)
+    assert auto_workers(0, 100, (100, 1000)) == 1   # the second core is busy
     assert auto_workers(3, 10, (100, 1000)) == 3
     with pytest.raises(ValueError, match="workers"):
         auto_workers(-1, 10, (100, 1000))

@@ -63,15 +63,19 @@ def cores() -> int:
 
 def auto_workers(workers: int, size: int, sizes: tuple[int, int]) -> int:
     """Processes to use: ``workers`` when given (>= 1); for 0 (auto), two when ``size``
-    lies in ``[sizes[0], sizes[1])`` and this machine has two cores and ``os.fork``,
-    else one."""
+    lies in ``[sizes[0], sizes[1])``, this machine has two cores and ``os.fork``, and the
+    last minute's load average leaves a core idle (below the cores less one half), else
+    one. With the second core busy, a forked worker only shares the first one: measured
+    5-20 % slower than one process on the 2-core machine with one other job."""
     if workers < 0:
         raise ValueError(f"workers must be >= 0; got {workers}")
     if not hasattr(os, "fork"):  # pragma: no cover - not POSIX
         return 1
     if workers:
         return workers
-    return min(2, cores()) if sizes[0] <= size < sizes[1] else 1
+    n = min(2, cores())
+    idle = os.getloadavg()[0] < cores() - 0.5
+    return n if idle and sizes[0] <= size < sizes[1] else 1
 
 
 def balanced_chunks(costs: Sequence[float], parts: int) -> list[range]:

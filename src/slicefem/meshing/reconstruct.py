@@ -265,8 +265,8 @@ def reconstruct(
         triangulations and the slice classifications out among this process and
         ``n - 1`` forked children, and runs the per-slab stage (tet classification,
         repair, pieces) in ``n`` chunks of slabs at the same time (:mod:`._parallel`);
-        0 (auto) means 2 on a machine with two cores for stacks whose slice points
-        number in :data:`PARALLEL_POINTS`, else 1. The mesh and the report's
+        0 (auto) means 2 on a machine with two cores, one of them idle (load average),
+        for stacks whose slice points number in :data:`PARALLEL_POINTS`, else 1. The mesh and the report's
         figures do not depend on it (the per-stage times then add up the processes'
         times). Ignored (1) with ``_debug``.
     smooth : bool, default: False
