@@ -128,7 +128,7 @@ def worker(spec: dict) -> dict:
             best_base = base
         try:
             c0 = _cpu()
-            rec = reconstruct(stack, verify=False)
+            rec = reconstruct(stack, verify=False, workers=int(spec.get("workers", 0)))
             rec.report["times"]["cpu"] = _cpu() - c0
         except Exception as err:  # report, do not hide
             out["error"] = f"{type(err).__name__}: {err}"
@@ -143,6 +143,7 @@ def worker(spec: dict) -> dict:
     out["times"] = times
     mesh = best_rec.mesh
     out["tets"] = mesh.n_tets
+    out["workers"] = best_rec.report["workers"]
     out["points"] = mesh.n_points
     # peak of the baseline and the reconstruction(s) alone, before verify and the raster
     # pipeline add theirs
@@ -239,8 +240,11 @@ def plan(quick: bool) -> dict[str, list[dict]]:
     phantoms = [{"kind": "phantom", "name": n, "repeat": 2, "raster_pixels": raster.get(n, [])}
                 for n in phantom_names]
     targets = [1000, 5000, 20000, 40000] + ([] if quick else [100000, 200000])
+    # the tooth sizes serial (workers=1) and on both cores (workers=2, within the range
+    # where the default workers=0 would use them), each in its own process
     sizes = [{"kind": "phantom", "name": "tooth", "ppc": max(8, round(TOOTH_DEFAULT_PPC * t / 7968)),
-              "repeat": 2 if t <= 20000 else 1, "target": t} for t in targets]
+              "repeat": 2 if t <= 20000 else 1, "target": t, "workers": w}
+             for t in targets for w in ((1,) if t < 5000 else (1, 2) if t <= 100000 else (0,))]
     ppcs = [500, 1000, 2000] + ([] if quick else [4000])
     per_contour = [{"kind": "phantom", "name": "cone", "ppc": k, "slice_spacing": 1.0,
                     "repeat": 2 if k <= 1000 else 1} for k in ppcs]
@@ -277,6 +281,8 @@ def _name(r: dict) -> str:
         extra.append(f"{s['ppc']}/contour")
     if s.get("slice_spacing") and s["name"] == "tooth":
         extra.append(f"h={s['slice_spacing']:.3g}")
+    if r.get("workers", 1) > 1:
+        extra.append(f"{r['workers']} processes")
     return s["name"] + (f" ({', '.join(extra)})" if extra else "")
 
 
@@ -386,10 +392,14 @@ def plot(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.8))
-    sz = [r for r in results["sizes"] if "error" not in r]
+    sz = [r for r in results["sizes"] if "error" not in r and r.get("workers", 1) == 1]
+    two = [r for r in results["sizes"] if "error" not in r and r.get("workers", 1) > 1]
     if sz:
         x = [r["contour_points"] for r in sz]
         ax[0].loglog(x, [r["times"]["total"] for r in sz], "o-", label="slicefem reconstruct")
+        if two:
+            ax[0].loglog([r["contour_points"] for r in two], [r["times"]["total"] for r in two],
+                         "o-", label="slicefem reconstruct, 2 processes")
         ax[0].loglog(x, [r["baseline"]["total"] for r in sz], "s--", label="bare CGAL (lower bound)")
         ax[0].loglog(x, [3 * r["baseline"]["total"] for r in sz], ":", color="grey",
                      label="3 × bare CGAL (target)")

@@ -40,6 +40,7 @@ def _same(a, b) -> None:  # noqa: ANN001
 def _report(r):  # noqa: ANN001, ANN202
     rep = dict(r.report)
     rep.pop("times")
+    rep.pop("workers")  # how many processes ran it: all else must be equal
     return rep
 
 
@@ -149,6 +150,7 @@ def test_parallel_gives_the_serial_mesh(name, workers):  # noqa: ANN001
     b = rc.reconstruct(st, verify=False, workers=workers)
     _same(a.mesh, b.mesh)
     assert _report(a) == _report(b)
+    assert (a.report["workers"], b.report["workers"]) == (1, workers)
     assert _children() <= before
 
 

@@ -268,7 +268,7 @@ def reconstruct(
         0 (auto) means 2 on a machine with two cores, one of them idle (load average),
         for stacks whose slice points number in :data:`PARALLEL_POINTS`, else 1. The mesh and the report's
         figures do not depend on it (the per-stage times then add up the processes'
-        times). Ignored (1) with ``_debug``.
+        times); the report's ``workers`` says how many ran. Ignored (1) with ``_debug``.
     smooth : bool, default: False
         Spec §4.6: move the cut vertices of two-layer slabs along their cross edges
         towards the zero of the interpolated signed distances to the surface they cross
@@ -506,6 +506,7 @@ def reconstruct(
         "volumes": {stack.labels[r - 1]: float(vols[r]) for r in range(1, R + 1)},
         "conform_rounds": rounds,
         "per_slab": per_slab,
+        "workers": n_workers,
     })
     verification = None
     tv = time.perf_counter()
