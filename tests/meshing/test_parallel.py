@@ -76,7 +76,7 @@ def test_forked_hands_back_exceptions_and_reports_dead_children():
     with pytest.raises(RuntimeError, match="signal 9"):
         forked([lambda: 0, lambda: os.kill(os.getpid(), signal.SIGKILL)])
     assert _children() <= before
-    assert not list(Path(_parallel._tmpdir() or "/tmp").glob(f"slicefem-{os.getpid()}-*"))
+    assert not list(Path(_parallel.scratch_dir() or "/tmp").glob(f"slicefem-{os.getpid()}-*"))
 
 
 def test_forked_kills_its_children_when_interrupted():

@@ -44,7 +44,9 @@ _LEN = struct.Struct("<Q")
 SHM_FREE = 1 << 30
 
 
-def _tmpdir() -> str | None:
+def scratch_dir() -> str | None:
+    """``/dev/shm`` when it is writable and has :data:`SHM_FREE` free, else ``None``
+    (the default temporary folder)."""
     shm = "/dev/shm"
     try:
         st = os.statvfs(shm)
@@ -107,7 +109,7 @@ class Children:
         try:
             for call in calls:
                 fd, path = tempfile.mkstemp(prefix=f"slicefem-{os.getpid()}-", suffix=".part",
-                                            dir=_tmpdir())
+                                            dir=scratch_dir())
                 os.close(fd)
                 self._kids.append([-1, path])
                 pid = os.fork()

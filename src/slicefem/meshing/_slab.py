@@ -3,9 +3,10 @@ symbolic perturbation, tets read back into numpy.
 
 Reading cells from the SWIG bindings one by one costs ~7 µs per cell, so the
 triangulation is dumped with ``write_to_file`` (text, ~1 µs per cell) to a temporary
-file (in ``/dev/shm`` when there is one) and parsed with numpy. The dump is written with
-17 significant digits, so its vertex coordinates are the input doubles exactly and map
-the dump's vertex order back to input indices (no pass over ``finite_vertices()``).
+file (in ``/dev/shm`` when it has room: :func:`._parallel.scratch_dir`) and parsed with
+numpy. The dump is written with 17 significant digits, so its vertex coordinates are the
+input doubles exactly and map the dump's vertex order back to input indices (no pass over
+``finite_vertices()``).
 """
 
 from __future__ import annotations
@@ -16,14 +17,12 @@ import tempfile
 import numpy as np
 from numpy.typing import NDArray
 
+from slicefem.meshing._parallel import scratch_dir
+
 __all__ = ["delaunay_3", "finite_cells", "triangulate"]
 
 #: Significant digits of the dump: enough for every double to round-trip exactly.
 DUMP_DIGITS = 17
-
-
-def _tmpdir() -> str | None:
-    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
 
 
 def delaunay_3(points: NDArray[np.float64]) -> NDArray[np.int64]:
@@ -63,7 +62,7 @@ def triangulate(points: NDArray[np.float64]):  # noqa: ANN201
 def finite_cells(dt, pts: NDArray[np.float64]) -> NDArray[np.int64]:  # noqa: ANN001
     """The finite cells of ``dt`` (built from ``pts``) as ``(m, 4)`` indices into ``pts``,
     read through CGAL's text dump."""
-    fd, name = tempfile.mkstemp(suffix=".cgal", dir=_tmpdir())
+    fd, name = tempfile.mkstemp(suffix=".cgal", dir=scratch_dir())
     os.close(fd)
     try:
         # 17 significant digits: every double prints and parses back exactly
