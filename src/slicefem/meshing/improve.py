@@ -816,12 +816,16 @@ def _split_segments(seg: NDArray[np.int64], orig: NDArray[np.int64], row: NDArra
             out.append((a, b))
             out_o.append(orig[r])
             continue
-        d = v[b] - v[a]
-        mids = sorted(by_row[r], key=lambda q: float(np.dot(add[q - first] - v[a], d)))
-        chain = [a, *mids, b]
+        chain = _chain(a, b, by_row[r], lambda q: add[q - first] - v[a], v[b] - v[a])
         out += list(zip(chain[:-1], chain[1:], strict=True))
         out_o += [orig[r]] * (len(chain) - 1)
     return np.array(out, np.int64), np.array(out_o, np.int64)
+
+
+def _chain(a: int, b: int, mids, offset: Callable, d: NDArray[np.float64]) -> list[int]:
+    """``[a, *mids, b]`` with ``mids`` (points on the edge ``a``-``b``) in order along
+    ``d`` = b - a; ``offset(q)`` is point ``q`` less point ``a``."""
+    return [a, *sorted(mids, key=lambda q: float(np.dot(offset(q), d))), b]
 
 
 def _fan_split(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[np.int64],
@@ -838,10 +842,7 @@ def _fan_split(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[
     for r in rows:
         j = int(np.flatnonzero(hit[r])[0])
         a, b, c = faces[r, j], faces[r, (j + 1) % 3], faces[r, (j + 2) % 3]
-        mids = split[int(keys[r, j])]
-        d = P[b] - P[a]
-        order = sorted(mids, key=lambda q: float(np.dot(P[q] - P[a], d)))
-        chain = [a, *order, b]
+        chain = _chain(a, b, split[int(keys[r, j])], lambda q: P[q] - P[a], P[b] - P[a])
         for x, y in zip(chain[:-1], chain[1:], strict=True):
             new_f.append((x, y, c))
             new_p.append(pairs[r])
