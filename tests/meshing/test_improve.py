@@ -278,6 +278,42 @@ def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
         w.close()
 
 
+def test_cell_budget_is_counted_in_the_childs_cpu_time(monkeypatch):
+    mesh, stack = extruded()
+    P, F, pairs, ncell, cell = imp._refined_facets(mesh, np.asarray(stack.z, float), None, 1.3)
+    fc = np.flatnonzero((pairs == 0).any(axis=1))
+    used = np.unique(F[fc])
+    loc = np.full(len(P), -1)
+    loc[used] = np.arange(len(used))
+    args = (P[used], loc[F[fc]], np.sort(np.where(pairs[fc] == 0, 0, -1), axis=1), 1,
+            np.array([1]), None, 1)
+    w = imp._GmshWorker()
+    try:
+        w.submit(args)
+        w.result()
+        busy = w.cpu_seconds()
+        assert busy > 0  # importing slicefem and meshing the cell
+        import time
+
+        time.sleep(0.5)  # waiting on its pipe: wall clock passes, CPU time does not
+        assert w.cpu_seconds() - busy < 0.2
+    finally:
+        w.close()
+    # A child past its CPU budget loses the cell to the next mesher (HXT, then TetGen), on a
+    # quiet machine and a loaded one alike. Here no request reaches a child and its clock
+    # jumps past any budget: every cell ends with TetGen, the facets kept.
+    seeds, seed_region = imp._cell_seeds(mesh, cell, ncell)
+    vol = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
+    monkeypatch.setattr(imp._GmshWorker, "submit", lambda self, a: None)
+    clock = iter(np.arange(0.0, 1e9, 1e4))
+    monkeypatch.setattr(imp._GmshWorker, "cpu_seconds", lambda self: float(next(clock)))
+    notes = []
+    out = imp._compact(*imp._mesh_cells(P, F, pairs, ncell, seeds, seed_region, vol, None, None,
+                                        "gmsh", 1.3, 12.0, notes), mesh.region_names)
+    assert len(notes) == ncell and all(n.count("CPU s") == 2 for n in notes), notes
+    assert kept_geometry(mesh, out, stack.z)["kept"]
+
+
 def test_kept_geometry_detects_a_moved_interface_point():
     mesh, stack = extruded()
     f, t0, t1 = constraint_faces(mesh, stack.z)

@@ -23,7 +23,8 @@ is given; run on the best candidates in turn, not on every one) is kept:
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
    optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in
    child processes (two side by side on big inputs), and a cell where it fails, crashes
-   or runs past its time gets TetGen ``-pYq`` with the facets kept as they are (the
+   or runs past its CPU-time budget (:func:`_cell_budget`: the same cells on a busy
+   machine as on a quiet one) gets TetGen ``-pYq`` with the facets kept as they are (the
    report lists these fallbacks). Void cells have no tets and are not meshed.
 3. **Place, then flips and smoothing in rounds** on the mesher's output: the movable
    vertices of the poor tets placed where their star's worst angle is largest
@@ -995,6 +996,7 @@ class _GmshWorker:
             [sys.executable, "-c", f"from slicefem.meshing.improve import _serve; _serve({r_req}, {w_out})"],
             pass_fds=(r_req, w_out), env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL)
+        self.started = time.monotonic()
         os.close(r_req)
         os.close(w_out)
         self.req, self.out = Connection(w_req, readable=False), Connection(r_out, writable=False)
@@ -1034,6 +1036,17 @@ class _GmshWorker:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def cpu_seconds(self) -> float:
+        """User + system CPU seconds the child has used so far (Linux ``/proc``; elsewhere
+        wall-clock seconds since it started, the best stand-in)."""
+        try:
+            with open(f"/proc/{self.proc.pid}/stat", "rb") as fh:
+                # fields after the parenthesised command name: utime, stime are 12th, 13th
+                fields = fh.read().rsplit(b")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError, IndexError):
+            return time.monotonic() - self.started
+
 
 def _serve(r: int, w: int) -> None:
     """The child side of :class:`_GmshWorker`."""
@@ -1060,6 +1073,19 @@ def _serve(r: int, w: int) -> None:
 
 #: Below this many facets in all, the cells are meshed by one Gmsh process.
 PARALLEL_MIN_FACETS = 20_000
+#: How often (s) the cell loop looks at the Gmsh children's clocks.
+_POLL_S = 0.5
+#: A child past this many times its CPU budget in wall clock is given up on too (one that
+#: hangs without computing).
+_WALL_FACTOR = 10.0
+
+
+def _cell_budget(n_facets: int) -> float:
+    """CPU seconds a Gmsh child may spend on a cell of ``n_facets`` facets before the cell
+    goes to the next mesher. Counted in the child's CPU time, not wall clock, so the choice
+    does not depend on how busy the machine is (the same cells fall back on a loaded machine
+    as on a quiet one)."""
+    return 60.0 + 0.02 * n_facets
 
 
 def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvol, mesher,
@@ -1098,7 +1124,8 @@ def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvo
     if workers is None:  # a second process costs its start (~1 s): worth it on big inputs
         workers = min(2, os.cpu_count() or 1) if len(F) >= PARALLEL_MIN_FACETS else 1
     pool: list[_GmshWorker | None] = [None] * max(1, int(workers))
-    busy: dict[int, tuple[Any, Any, float]] = {}  # pool slot -> (cell, mesher, deadline)
+    # pool slot -> (cell, mesher, CPU budget, child CPU s and wall clock at the start)
+    busy: dict[int, tuple[Any, Any, float, float, float]] = {}
 
     def done(c, how, out=None, err=None):
         if out is not None:
@@ -1143,13 +1170,13 @@ def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvo
                 except MeshingError as err:
                     done(c, how, err=err)
                     continue
-                busy[slot] = (c, how, time.monotonic() + 60 + 0.02 * len(fc))
+                budget = _cell_budget(len(fc))
+                busy[slot] = (c, how, budget, pool[slot].cpu_seconds(), time.monotonic())
             if not busy:
                 continue
-            wait([pool[i].out for i in busy],
-                 timeout=max(0.0, min(d for _, _, d in busy.values()) - time.monotonic()))
+            wait([pool[i].out for i in busy], timeout=_POLL_S)
             for slot in list(busy):
-                c, how, deadline = busy[slot]
+                c, how, budget, cpu0, wall0 = busy[slot]
                 w = pool[slot]
                 if w.out.poll():
                     del busy[slot]
@@ -1159,11 +1186,11 @@ def _mesh_cells(P, F, pairs, ncell, seeds, cell_region, cell_volume, size, maxvo
                         done(c, how, err=err)
                     else:
                         done(c, how, max(outs, key=lambda o: _cell_score(o[0], o[1], min_dihedral)))
-                elif time.monotonic() > deadline:
+                elif (w.cpu_seconds() - cpu0 > budget
+                      or time.monotonic() - wall0 > _WALL_FACTOR * budget):
                     del busy[slot]
                     w.close()
-                    done(c, how, err=MeshingError(f"gmsh: no result within "
-                                                  f"{60 + 0.02 * len(job[c][0]):.0f} s"))
+                    done(c, how, err=MeshingError(f"gmsh: no result within {budget:.0f} CPU s"))
     finally:
         for w in pool:
             if w is not None:
