@@ -254,7 +254,8 @@ def test_cells_meshed_in_two_gmsh_processes_give_the_same_mesh_as_in_one(monkeyp
     assert kept_geometry(mesh, out, stack.z)["kept"]
 
 
-def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
+def _first_cell_job():
+    """The extruded mesh, its refined facets and the Gmsh request for its cell 0."""
     mesh, stack = extruded()
     P, F, pairs, ncell, cell = imp._refined_facets(mesh, np.asarray(stack.z, float), None, 1.3)
     fc = np.flatnonzero((pairs == 0).any(axis=1))
@@ -263,6 +264,11 @@ def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
     loc[used] = np.arange(len(used))
     args = (P[used], loc[F[fc]], np.sort(np.where(pairs[fc] == 0, 0, -1), axis=1), 1,
             np.array([1]), None, 1)
+    return mesh, stack, (P, F, pairs, ncell, cell), args
+
+
+def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
+    *_, args = _first_cell_job()
     w = imp._GmshWorker()
     try:
         w.submit(args)
@@ -279,14 +285,7 @@ def test_gmsh_worker_that_dies_is_a_meshing_error_not_a_crash():
 
 
 def test_cell_budget_is_counted_in_the_childs_cpu_time(monkeypatch):
-    mesh, stack = extruded()
-    P, F, pairs, ncell, cell = imp._refined_facets(mesh, np.asarray(stack.z, float), None, 1.3)
-    fc = np.flatnonzero((pairs == 0).any(axis=1))
-    used = np.unique(F[fc])
-    loc = np.full(len(P), -1)
-    loc[used] = np.arange(len(used))
-    args = (P[used], loc[F[fc]], np.sort(np.where(pairs[fc] == 0, 0, -1), axis=1), 1,
-            np.array([1]), None, 1)
+    mesh, stack, (P, F, pairs, ncell, cell), args = _first_cell_job()
     w = imp._GmshWorker()
     try:
         w.submit(args)
