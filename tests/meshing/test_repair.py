@@ -146,3 +146,60 @@ def test_faces_vertex_stars_and_mid_faces_match_brute_force(keep):
     ref.sort()
     assert np.array_equal(q, np.array([[t, m + t, m + u, u] for _, t, u in ref],
                                       np.int64).reshape(-1, 4))
+
+
+@pytest.mark.parametrize("keep", [1.0, 0.6])
+def test_cycles_are_the_closed_rings_walks(keep):
+    kind, v, odd, _ = _slab(keep=keep)
+    r = rp.Rings(kind, v, odd)
+    ptr, flat = rp._cycles_nb(r.first_incidence(), r.parent, r.succ, r.closed)
+    assert r.closed.any() and (keep == 1.0 or not r.closed.all())
+    for e in range(len(r.edge_keys)):
+        want = r.cycle(e)[0] if r.closed[e] else []
+        assert flat[ptr[e]:ptr[e + 1]].tolist() == want
+
+
+def _components_of(nodes, links):
+    """Connected components among ``nodes`` (a set) joined by ``links`` inside it."""
+    nodes = sorted(nodes)
+    at = {x: i for i, x in enumerate(nodes)}
+    ij = [(at[a], at[b]) for a, b in links if a in at and b in at]
+    i, j = (np.array(c, np.int64) for c in zip(*ij)) if ij else (np.zeros(0, np.int64),) * 2
+    g = coo_matrix((np.ones(len(i)), (i, j)), shape=(len(nodes), len(nodes)))
+    return connected_components(g, directed=False)[0]
+
+
+def test_link_and_ring_excess_match_their_definitions():
+    """The link of a cut vertex: the ring's pieces below it and above it, each joined to
+    its ring neighbours on its side and to the other piece of its parent; its excess
+    counts components beyond one of every nested solid {x > t}, every region {x == r}
+    (r < R) and their complements. The ring excess counts runs beyond one of {x > t}
+    and {x == r} (r <= R) around a closed ring."""
+    rng = np.random.default_rng(3)
+    for _ in range(600):
+        R = int(rng.integers(1, 4))
+        n = int(rng.integers(3, 9))
+        bot, top = rng.integers(0, R + 1, n), rng.integers(0, R + 1, n)
+        tests = [lambda x, t=t: x > t for t in range(R)] + \
+                [lambda x, r=r: x == r for r in range(1, R)]
+        want = 0
+        links = ([(("b", i), ("b", (i + 1) % n)) for i in range(n)]
+                 + [(("t", i), ("t", (i + 1) % n)) for i in range(n)]
+                 + [(("b", i), ("t", i)) for i in range(n)])
+        for f in tests:
+            for neg in (False, True):
+                nodes = {(s, i) for s, lev in (("b", bot), ("t", top)) for i in range(n)
+                         if bool(f(lev[i])) != neg}
+                if nodes:
+                    want += _components_of(nodes, links) - 1
+        w = rp._work(n)
+        got = rp._link_excess_nb(bot, top, n, R, *w[3:])
+        assert got == want, (bot, top, R)
+        ring = 0
+        for f in [lambda x, t=t: x > t for t in range(R)] + \
+                 [lambda x, r=r: x == r for r in range(1, R + 1)]:
+            k = np.array([bool(f(x)) for x in bot])
+            if k.any():
+                ring += _components_of({i for i in range(n) if k[i]},
+                                       [(i, (i + 1) % n) for i in range(n)]) - 1
+        assert rp._cyc_excess_nb(bot, n, R) == ring, (bot, R)

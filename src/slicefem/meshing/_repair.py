@@ -989,75 +989,6 @@ def repair_region_vertices(stars: VertexStars, level: NDArray[np.int64], own: ND
 
 
 # ------------------------------------------------------------------ three layers (§4.3, R4)
-def _runs_cyclic(mask: list[bool]) -> list[int]:
-    """Run id of every selected position of a cyclic sequence (-1 where unselected)."""
-    n = len(mask)
-    out = [-1] * n
-    if not any(mask):
-        return out
-    if all(mask):
-        return [0] * n
-    start = next(i for i in range(n) if mask[i] and not mask[i - 1])
-    rid = -1
-    for k in range(n):
-        i = (start + k) % n
-        if mask[i]:
-            if not mask[i - 1]:
-                rid += 1
-            out[i] = rid
-    return out
-
-
-def _link_components(bot: list[bool], top: list[bool]) -> int:
-    """Components of a set in the link of an interior cut vertex: the ring's pieces below
-    the vertex (``bot``, cyclic) and above it (``top``, cyclic), a piece joined to its
-    ring neighbours on its side and to the piece of the same parent on the other side."""
-    rb, rt = _runs_cyclic(bot), _runs_cyclic(top)
-    nb = max(rb) + 1
-    parent = list(range(nb + max(rt) + 1))
-
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for i in range(len(bot)):
-        if rb[i] >= 0 and rt[i] >= 0:
-            a, b = find(rb[i]), find(nb + rt[i])
-            if a != b:
-                parent[a] = b
-    return len({find(x) for x in range(len(parent))})
-
-
-def _link_excess(bot: list[int], top: list[int], R: int) -> int:
-    """Excess components, over every nested solid and every region and their complements,
-    of the link of an interior cut vertex with piece levels ``bot`` below and ``top``
-    above (0 when the vertex is manifold on the union and on every region surface)."""
-    out = 0
-    tests = [lambda x, t=t: x > t for t in range(R)] + \
-            [lambda x, r=r: x == r for r in range(1, R)]
-    for f in tests:
-        sb, st = [f(x) for x in bot], [f(x) for x in top]
-        for b_, t_ in ((sb, st), ([not x for x in sb], [not x for x in st])):
-            if any(b_) or any(t_):
-                out += _link_components(b_, t_) - 1
-    return out
-
-
-def _cyc_excess(vals: list[int], R: int) -> int:
-    """:func:`_ring_excess` of a closed ring, on a short Python list."""
-    out = 0
-    n = len(vals)
-    tests = [lambda x, t=t: x > t for t in range(R)] + \
-            [lambda x, r=r: x == r for r in range(1, R + 1)]
-    for f in tests:
-        k = [f(x) for x in vals]
-        runs = sum(1 for i in range(n) if k[i] and not k[(i + 1) % n])
-        out += max(runs - 1, 0)
-    return out
-
-
 @numba.njit(cache=True)
 def _runs_cyclic_nb(mask, n, out):  # noqa: ANN001, ANN202
     """:func:`_runs_cyclic` into ``out[:n]``; returns the number of runs."""
@@ -1113,44 +1044,160 @@ def _link_components_nb(sb, st, n, rb, rt, uf):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
-def _two_layer_link_excess(cand, first_inc, parent, succ, lo, up, R):  # noqa: ANN001, ANN202
-    """:func:`_link_excess` of the two-layer link around each closed ring ``cand``
-    (lower levels ``lo``, upper ``up`` of its parents in ring order), in one pass."""
-    out = np.zeros(len(cand), np.int64)
-    cap = 10_002
-    cyc = np.empty(cap, np.int64)
-    sb = np.empty(cap, np.bool_)
-    st = np.empty(cap, np.bool_)
-    rb = np.empty(cap, np.int64)
-    rt = np.empty(cap, np.int64)
-    uf = np.empty(2 * cap, np.int64)
-    for ci in range(len(cand)):
-        start = first_inc[cand[ci]]
-        n = 0
+def _link_excess_nb(bot, top, n, R, sb, st, rb, rt, uf):  # noqa: ANN001, ANN202
+    """Excess components, over every nested solid ``{x > t}`` and every region
+    ``{x == r}`` (r < R) and their complements, of the link of an interior cut vertex
+    whose ring (``n`` parents, in ring order) has piece levels ``bot`` below the vertex
+    and ``top`` above it: 0 when the vertex is manifold on the union and on every region
+    surface. A piece is joined to its ring neighbours on its side and to the piece of
+    the same parent on the other side. ``sb, st, rb, rt, uf``: work arrays (``n``,
+    ``n``, ``n``, ``n``, ``2 n``)."""
+    ex = 0
+    for kind in range(2 * R - 1):
+        for neg in (False, True):
+            any_ = False
+            for j in range(n):
+                x, y = bot[j], top[j]
+                if kind < R:
+                    fb, ft = x > kind, y > kind
+                else:
+                    fb, ft = x == kind - R + 1, y == kind - R + 1
+                sb[j] = fb != neg
+                st[j] = ft != neg
+                any_ |= sb[j] or st[j]
+            if any_:
+                ex += _link_components_nb(sb, st, n, rb, rt, uf) - 1
+    return ex
+
+
+@numba.njit(cache=True)
+def _cyc_excess_nb(vals, n, R):  # noqa: ANN001, ANN202
+    """Excess runs of a closed ring of ``n`` piece levels ``vals``, over every nested
+    solid ``{x > t}`` and every region ``{x == r}`` (r <= R); 0 when manifold."""
+    out = 0
+    for t in range(2 * R):
+        runs = 0
+        for i in range(n):
+            a, b = vals[i], vals[(i + 1) % n]
+            if t < R:
+                ka, kb = a > t, b > t
+            else:
+                ka, kb = a == t - R + 1, b == t - R + 1
+            if ka and not kb:
+                runs += 1
+        if runs > 1:
+            out += runs - 1
+    return out
+
+
+@numba.njit(cache=True)
+def _cycles_nb(first_inc, parent, succ, closed):  # noqa: ANN001, ANN202
+    """Parents around each closed ring in order, walked from ``first_inc`` along ``succ``
+    as :meth:`Rings.cycle` walks it (CSR: the start of each edge's run, ``n_edges + 1``,
+    and the parents; open fans get none)."""
+    n_edges = len(closed)
+    ptr = np.zeros(n_edges + 1, np.int64)
+    flat = np.empty(len(parent), np.int64)
+    k = 0
+    for e in range(n_edges):
+        ptr[e + 1] = k
+        if not closed[e]:
+            continue
+        start = first_inc[e]
         i = start
+        n = 0
         while True:
-            cyc[n] = parent[i]
+            flat[k] = parent[i]
+            k += 1
             n += 1
             i = succ[i]
             if i < 0 or i == start or n > 10_000:
                 break
-        ex = 0
-        for kind in range(2 * R - 1):
-            for neg in (False, True):
-                any_ = False
-                for j in range(n):
-                    x, y = lo[cyc[j]], up[cyc[j]]
-                    if kind < R:
-                        fb, ft = x > kind, y > kind
-                    else:
-                        fb, ft = x == kind - R + 1, y == kind - R + 1
-                    sb[j] = fb != neg
-                    st[j] = ft != neg
-                    any_ |= sb[j] or st[j]
-                if any_:
-                    ex += _link_components_nb(sb, st, n, rb, rt, uf) - 1
-        out[ci] = ex
+        ptr[e + 1] = k
+    return ptr, flat[:k]
+
+
+@numba.njit(cache=True)
+def _two_layer_link_excess(cand, ptr, flat, lo, up, R):  # noqa: ANN001, ANN202
+    """:func:`_link_excess_nb` of the two-layer link around each closed ring ``cand``
+    (its parents ``flat[ptr[e]:ptr[e + 1]]``; lower levels ``lo``, upper ``up``)."""
+    out = np.zeros(len(cand), np.int64)
+    cap = 1
+    for e in cand:
+        cap = max(cap, ptr[e + 1] - ptr[e])
+    bot, top = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    sb, st = np.empty(cap, np.bool_), np.empty(cap, np.bool_)
+    rb, rt = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    uf = np.empty(2 * cap, np.int64)
+    for ci in range(len(cand)):
+        e = cand[ci]
+        n = ptr[e + 1] - ptr[e]
+        for j in range(n):
+            p = flat[ptr[e] + j]
+            bot[j], top[j] = lo[p], up[p]
+        out[ci] = _link_excess_nb(bot, top, n, R, sb, st, rb, rt, uf)
     return out
+
+
+@numba.njit(cache=True)
+def _work(cap):  # noqa: ANN001, ANN202
+    """Work arrays of :func:`_ring_cost_work` for rings of up to ``cap`` parents."""
+    return (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64),
+            np.empty(cap, np.bool_), np.empty(cap, np.bool_), np.empty(cap, np.int64),
+            np.empty(cap, np.int64), np.empty(2 * cap, np.int64))
+
+
+@numba.njit(cache=True)
+def _ring_cost_work(e, ptr, flat, lo, mid, up, R, w):  # noqa: ANN001, ANN202
+    """The cost of ring ``e`` in :func:`middle_layer`: the excess runs of its middle
+    pieces and the excess components of its links at 1/3 (lower, middle pieces) and at
+    2/3 (middle, upper); ``w``: :func:`_work`."""
+    L, M, U, sb, st, rb, rt, uf = w
+    n = ptr[e + 1] - ptr[e]
+    for j in range(n):
+        x = flat[ptr[e] + j]
+        L[j], M[j], U[j] = lo[x], mid[x], up[x]
+    return (_cyc_excess_nb(M, n, R) + _link_excess_nb(L, M, n, R, sb, st, rb, rt, uf)
+            + _link_excess_nb(M, U, n, R, sb, st, rb, rt, uf))
+
+
+@numba.njit(cache=True)
+def _ring_cost_nb(e, ptr, flat, lo, mid, up, R):  # noqa: ANN001, ANN202
+    """:func:`_ring_cost_work` of one ring."""
+    return _ring_cost_work(e, ptr, flat, lo, mid, up, R, _work(max(ptr[e + 1] - ptr[e], 4)))
+
+
+@numba.njit(cache=True)
+def _middle_cost_nb(ps, pe_ptr, pe_e, pq_ptr, pq_q, ptr, flat, q, lo, mid, up, R,  # noqa: ANN001, ANN202
+                    seen_e, seen_q, tag):
+    """The cost :func:`middle_layer` minimises around the parents ``ps``: the
+    :func:`_ring_cost_work` of the closed rings at them (``pe_e[pe_ptr[p]:pe_ptr[p +
+    1]]``) and, over the mixed-face quads at them (``pq_q[...]``), the excess runs of
+    their four pieces at both planes. Each ring and quad counts once (``seen_*`` marked
+    with ``tag``, a fresh value per call)."""
+    cap = 4
+    for p in ps:
+        for t in range(pe_ptr[p], pe_ptr[p + 1]):
+            e = pe_e[t]
+            cap = max(cap, ptr[e + 1] - ptr[e])
+    w = _work(cap)
+    L, U = w[0], w[2]
+    total = 0
+    for p in ps:
+        for t in range(pe_ptr[p], pe_ptr[p + 1]):
+            e = pe_e[t]
+            if seen_e[e] != tag:
+                seen_e[e] = tag
+                total += _ring_cost_work(e, ptr, flat, lo, mid, up, R, w)
+        for t in range(pq_ptr[p], pq_ptr[p + 1]):
+            i = pq_q[t]
+            if seen_q[i] != tag:
+                seen_q[i] = tag
+                a, b = q[i, 0], q[i, 3]
+                L[0], L[1], L[2], L[3] = lo[a], mid[a], mid[b], lo[b]
+                U[0], U[1], U[2], U[3] = mid[a], up[a], up[b], mid[b]
+                total += _cyc_excess_nb(L, 4, R) + _cyc_excess_nb(U, 4, R)
+    return total
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1220,58 +1267,48 @@ def middle_layer(rings: Rings, faces: MidFaces, lo: NDArray[np.int64], up: NDArr
     cand = np.flatnonzero(rings.closed & span)
     if len(cand) == 0:
         return None
-    cycles: dict[int, list[int]] = {}
+    # the parents around every closed ring, in the order of :meth:`Rings.cycle`
+    ptr, flat = _cycles_nb(rings.first_incidence(), p_of.astype(np.int64),
+                           rings.succ.astype(np.int64), rings.closed)
 
     def cyc(e: int) -> list[int]:
-        if e not in cycles:
-            cycles[e] = rings.cycle(e)[0]
-        return cycles[e]
+        return flat[ptr[e]:ptr[e + 1]].tolist()
 
-    # the first incidence of each edge starts its walk (closed rings: any start will do)
-    first_inc = rings.first_incidence()
-    excess = _two_layer_link_excess(cand.astype(np.int64), first_inc, p_of.astype(np.int64),
-                                    rings.succ.astype(np.int64), lo.astype(np.int64),
-                                    up.astype(np.int64), int(R))
+    lo, up = np.ascontiguousarray(lo, np.int64), np.ascontiguousarray(up, np.int64)
+    excess = _two_layer_link_excess(cand.astype(np.int64), ptr, flat, lo, up, int(R))
     bad = [int(e) for e in cand[excess > 0]]
     if not bad:
         return None
-    mid = lo.astype(np.int64).copy()
+    mid = lo.copy()
     dmin, dmax = np.minimum(lo, up), np.maximum(lo, up)
+    # the closed rings and the mixed-face quads at each parent (CSR over the parents)
     closed_inc = rings.closed[e_of]
     o = np.argsort(p_of[closed_inc], kind="stable")
-    pe_p, pe_e = p_of[closed_inc][o], e_of[closed_inc][o]
-    q = faces.quad
+    pe_p, pe_e = p_of[closed_inc][o], e_of[closed_inc][o].astype(np.int64)
+    q = np.ascontiguousarray(faces.quad, np.int64)
     pq_p = np.r_[q[:, 0], q[:, 3]]
     pq_q = np.r_[np.arange(len(q)), np.arange(len(q))]
     oq = np.argsort(pq_p, kind="stable")
-    pq_p, pq_q = pq_p[oq], pq_q[oq]
-
-    def of(keys: NDArray[np.int64], vals: NDArray[np.int64], ps: list[int]) -> set[int]:
-        """``vals`` of the rows whose (sorted) ``keys`` are in ``ps``."""
-        out: set[int] = set()
-        for p in ps:
-            i, j = np.searchsorted(keys, [p, p + 1])
-            out.update(int(x) for x in vals[i:j])
-        return out
+    pq_p, pq_q = pq_p[oq], pq_q[oq].astype(np.int64)
+    pe_ptr = np.searchsorted(pe_p, np.arange(len(lo) + 1))
+    pq_ptr = np.searchsorted(pq_p, np.arange(len(lo) + 1))
+    seen_e, seen_q = np.zeros(E, np.int64), np.zeros(len(q), np.int64)
+    tag = [0]
 
     def edges_of(ps: list[int]) -> set[int]:
-        return of(pe_p, pe_e, ps)
-
-    def quads_of(ps: list[int]) -> set[int]:
-        return of(pq_p, pq_q, ps)
+        """The closed rings at the parents ``ps``."""
+        out: set[int] = set()
+        for p in ps:
+            out.update(pe_e[pe_ptr[p]:pe_ptr[p + 1]].tolist())
+        return out
 
     def edge_cost(e: int) -> int:
-        c = cyc(e)
-        L, M, U = [int(lo[p]) for p in c], [int(mid[p]) for p in c], [int(up[p]) for p in c]
-        return _cyc_excess(M, R) + _link_excess(L, M, R) + _link_excess(M, U, R)
-
-    def quad_cost(i: int) -> int:
-        t, u = int(q[i, 0]), int(q[i, 3])
-        return (_cyc_excess([int(lo[t]), int(mid[t]), int(mid[u]), int(lo[u])], R)
-                + _cyc_excess([int(mid[t]), int(up[t]), int(up[u]), int(mid[u])], R))
+        return int(_ring_cost_nb(e, ptr, flat, lo, mid, up, int(R)))
 
     def cost(ps: list[int]) -> int:
-        return sum(edge_cost(e) for e in edges_of(ps)) + sum(quad_cost(i) for i in quads_of(ps))
+        tag[0] += 1
+        return int(_middle_cost_nb(np.asarray(ps, np.int64), pe_ptr, pe_e, pq_ptr, pq_q, ptr,
+                                   flat, q, lo, mid, up, int(R), seen_e, seen_q, tag[0]))
 
     # clusters of three-level rings sharing parents (all the rings around one vertex, say)
     # first take one level together: ring by ring, each ring's constant breaks the next
