@@ -247,9 +247,9 @@ def plan(quick: bool) -> dict[str, list[dict]]:
              for t in targets for w in ((1,) if t < 5000 else (1, 2) if t <= 100000 else (0,))]
     ppcs = [500, 1000, 2000] + ([] if quick else [4000])
     per_contour = [{"kind": "phantom", "name": "cone", "ppc": k, "slice_spacing": 1.0,
-                    "repeat": 2 if k <= 1000 else 1} for k in ppcs]
+                    "repeat": 2} for k in ppcs]
     n_sl = [15, 30, 60] + ([] if quick else [120])
-    slices = [{"kind": "phantom", "name": "tooth", "slice_spacing": 20.0 / n, "repeat": 1}
+    slices = [{"kind": "phantom", "name": "tooth", "slice_spacing": 20.0 / n, "repeat": 2}
               for n in n_sl]
     return {"phantoms": phantoms, "sizes": sizes, "per_contour": per_contour,
             "slices": slices}
