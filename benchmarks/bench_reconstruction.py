@@ -464,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     md = [f"# Reconstruction benchmark{' (quick)' if args.quick else ''}", "",
           f"Machine: {os.cpu_count()} cores; run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
           f", {time.perf_counter() - t_start:.0f} s in all. Times are seconds of wall clock, best "
-          "of 2 runs for inputs up to 20k points; the bare CGAL Delaunay (lower bound) is "
+          "of 2 runs (one for the tooth sizes above 20k points); the bare CGAL Delaunay (lower bound) is "
           "measured in the same process on the same stack. `ratio` = reconstruct total / bare "
           "CGAL (target ≤ 3); `ratio of CPU s` divides process CPU times instead (robust when "
           "other jobs share the cores; the reconstruction's CPU includes its forked workers', "
