@@ -397,3 +397,33 @@ def test_cross_edges_are_the_lower_upper_pairs_of_each_tet():
         got = [tuple(e) for e in out[t] if e[0] >= 0]
         assert len(got) == len(want) and set(got) == want
         assert np.all(out[t, len(got):] == -1)
+
+
+def test_contour_distance_equals_distance_to_all_edges():
+    """The sliver Steiner points keep clear of the contours by the distance to the nearest
+    contour edge (an R-tree): bit for bit what GEOS gives against all the edges at once,
+    for points near edges, on edges, at vertices and far away, and NaN without edges."""
+    import importlib
+
+    import shapely
+
+    from slicefem.meshing._slice import SlicePoints
+
+    rc = importlib.import_module("slicefem.meshing.reconstruct")
+    rng = np.random.default_rng(3)
+    loops = [circle(0.75, 4000), circle(0.2, 37, 0.1, -0.05, 0.3), square(2.0, 0.4, 50)]
+    xy = np.concatenate(loops)
+    start = np.cumsum([0] + [len(lp) for lp in loops])
+    edges = np.concatenate([np.c_[np.arange(a, b), np.r_[np.arange(a + 1, b), a]]
+                            for a, b in zip(start[:-1], start[1:])])
+    sp = SlicePoints(xy, edges, np.zeros(len(edges), np.int64), np.zeros((0, 3), np.int64),
+                     np.zeros(0, np.int64))
+    near = xy[rng.integers(0, len(xy), 3000)] * (1 + rng.normal(0, 1e-3, (3000, 1)))
+    on = 0.5 * (xy[edges[:500, 0]] + xy[edges[:500, 1]])
+    q = np.r_[near, on, xy[:200], rng.uniform(-3, 3, (2000, 2))]
+    want = shapely.distance(shapely.points(q), shapely.MultiLineString(list(xy[edges])))
+    got = rc._contour_distance(sp, q)
+    assert np.array_equal(got, want)
+    assert (got[3000:3500] < 1e-15).all() and (got[3500:3700] == 0).all()
+    none = SlicePoints(xy, edges[:0], np.zeros(0, np.int64), sp.tri, sp.tri_fill)
+    assert np.isnan(rc._contour_distance(none, q[:5])).all()

@@ -966,15 +966,27 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
         nrm = 0.25 * np.c_[-d[:, 1], d[:, 0]]
         new = np.r_[m + nrm, m - nrm]
         # keep clear of the contours (a Steiner point on a contour edge would split it)
-        seg = shapely.MultiLineString(list(sp.xy[sp.edges]))
-        far = shapely.distance(shapely.points(new), seg) > 0.05 * np.r_[
-            np.hypot(*d.T), np.hypot(*d.T)]
+        far = _contour_distance(sp, new) > 0.05 * np.r_[np.hypot(*d.T), np.hypot(*d.T)]
         S[k] = SlicePoints(np.r_[sp.xy, new[far]], sp.edges, sp.edge_loop, sp.tri,
                            sp.tri_fill)
     for k, edges in split.items():
         e = np.sort(np.array(sorted(edges), np.int64), axis=1)
         S[k] = _split_edges(S[k], e)
     return set(add) | set(split)
+
+
+def _contour_distance(sp: SlicePoints, q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance of each point ``q`` to the contour edges of ``sp`` (NaN without edges):
+    the nearest edge from an R-tree (GEOS's point-segment distance, as to all the edges
+    at once, without a pass over every edge for every point)."""
+    if not len(sp.edges):
+        return np.full(len(q), np.nan)
+    tree = shapely.STRtree(shapely.linestrings(sp.xy[sp.edges]))
+    (i, _), dist = tree.query_nearest(shapely.points(q), return_distance=True,
+                                      all_matches=False)
+    out = np.empty(len(q))
+    out[i] = dist
+    return out
 
 
 def _crossing_diagonals(P: NDArray[np.float64], v: NDArray[np.int64]) -> NDArray[np.bool_]:
