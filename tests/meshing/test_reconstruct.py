@@ -427,3 +427,51 @@ def test_contour_distance_equals_distance_to_all_edges():
     assert (got[3000:3500] < 1e-15).all() and (got[3500:3700] == 0).all()
     none = SlicePoints(xy, edges[:0], np.zeros(0, np.int64), sp.tri, sp.tri_fill)
     assert np.isnan(rc._contour_distance(none, q[:5])).all()
+
+
+def test_sliver_test_takes_rounding_slivers_not_thin_t22s():
+    """A T22 is a sliver (peeled, or broken by Steiner points) when its two in-plane
+    edges are parallel up to the rounding of their coordinates, not merely when it is
+    thin against the slab height: edges 1e-3 of the height at an angle of 1e-3 (fine
+    contours) are a well-shaped sign, while exactly parallel edges rounded at 10^6 are not."""
+    import importlib
+
+    rc = importlib.import_module("slicefem.meshing.reconstruct")
+    d = 2 * np.pi / 4000
+    # a chord over two edges of a 4000-gon of radius 0.75 (z = 0) and an edge of the
+    # 4000-gon of radius 0.25 (z = 1): half an edge's angle between them
+    a = 0.75 * np.c_[np.cos([0.0, 2 * d]), np.sin([0.0, 2 * d])]
+    b = 0.25 * np.c_[np.cos([d, 2 * d]), np.sin([d, 2 * d])]
+    thin = np.c_[np.r_[a, b], [0.0, 0.0, 1.0, 1.0]]
+    v = np.array([[0, 1, 2, 3]])
+    vol6 = abs(np.linalg.det(thin[1:] - thin[0]))
+    longest = max(np.linalg.norm(thin[i] - thin[j]) for i in range(4) for j in range(i))
+    assert vol6 < rc.FLAT * longest**3                # thin by the volume test alone
+    assert not rc._flat(thin, v, np.array([2]))[0]
+    assert rc._flat(thin, v, np.array([3]))[0]        # other kinds: the volume test
+    # parallel edges of a rotated lattice far from the origin, one slab above the other
+    base = np.array([1e6 + 0.1, -1e6 + 0.3])
+    step = 0.1 * np.array([np.cos(0.7), np.sin(0.7)])
+    up = base + np.array([0.05, 0.02])
+    par = np.c_[np.r_[[base, base + step, up, up + step]], [0.0, 0.0, 0.3, 0.3]]
+    ea, eb = par[1, :2] - par[0, :2], par[3, :2] - par[2, :2]
+    cross = abs(ea[0] * eb[1] - ea[1] * eb[0])
+    assert cross < 1e-8                                # rounding, not geometry
+    assert rc._flat(par, v, np.array([2]))[0]
+    assert rc._flat(par - np.r_[base, 0.0], v, np.array([2]))[0]
+
+
+def test_fine_contours_need_no_sliver_steiner_points():
+    """Two 4000-point circles (radii 0.75 and 0.25, one apart): the thin T22s between the
+    small circle's edges and the large one's chords are no slivers, so no Steiner points
+    or extra rounds (taking them for slivers added 6,600 points in two rounds and left
+    non-positive tets, non-manifold edges and vertices)."""
+    t = np.linspace(0.0, 2.0 * np.pi, 4000, endpoint=False)
+    ring = np.c_[np.cos(t), np.sin(t)]
+    st = ContourStack.from_arrays([0.0, 1.0], [[0.75 * ring], [0.25 * ring]])
+    dbg = {}
+    r = check(st, euler=2, components=1, _debug=dbg)
+    assert r.report["conform_rounds"] == 0
+    from slicefem.meshing._slice import slice_point_sets
+
+    assert [len(s.xy) for s in dbg["S"]] == [len(s.xy) for s in slice_point_sets(st)]

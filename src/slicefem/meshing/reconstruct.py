@@ -549,7 +549,7 @@ def _slab_stage(k, S, z, classes, slab_tets, R, three, offsets, first_point,  # 
     kind, v, odd = slab_tets[k]
     slab_tets[k] = None
     c1, c2 = _carrier_classes(kind, v, nA, CA, CB)
-    flat = _flat(_slab_points(S, z, k), v)
+    flat = _flat(_slab_points(S, z, k), v, kind)
     # nested solids U_1 ⊇ U_2 ⊇ ... : carrier table per level, intersected downwards
     lower = np.zeros((R, len(kind)), bool)
     upper = np.zeros((R, len(kind)), bool)
@@ -796,8 +796,17 @@ def _separate_touching(kind, v, nA, level_lower, c1, blocked, touch):  # noqa: A
     return moved
 
 
-#: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3.
+#: A parent tet is a sliver when 6 |volume| < FLAT * (longest edge)^3 and, for a T22,
+#: its two in-plane edges are parallel up to the rounding of their coordinates:
+#: ``|a x b| <= ROUNDING * eps * X * (|a| + |b|)`` (``X`` the largest xy coordinate
+#: magnitude of its points). Without the second test the first one, absolute in the slab
+#: height, takes T22s of fine contours that are merely thin (edges 1e-3 of the height at
+#: angles of 1e-3: the 4000-point cone's top slab) for rounding slivers and breaks them.
 FLAT = 1e-9
+#: Rounding units (``eps * X * (|a| + |b|)``) within which a T22's in-plane edges count
+#: as parallel: the rounding slivers of the named cases and phantoms come within 7, the
+#: thin T22s of the cone at 4000 and 8000 points per contour beyond 4e8.
+ROUNDING = 1e4
 
 
 def _volumes(p, t):  # noqa: ANN001, ANN202
@@ -819,13 +828,16 @@ def _volumes_nb(p, t):  # noqa: ANN001, ANN202
     return out
 
 
-def _flat(p, v):  # noqa: ANN001, ANN202
-    """Slivers: ``6 |volume| < FLAT * (longest edge)^3`` (numba, one pass)."""
-    return _flat_nb(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(v, np.int64), FLAT)
+def _flat(p, v, kind):  # noqa: ANN001, ANN202
+    """Slivers (:data:`FLAT`, :data:`ROUNDING`) among the tets ``v`` sorted as
+    :func:`_split_tets` sorts them, of kinds ``kind`` (numba, one pass)."""
+    return _flat_nb(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(v, np.int64),
+                    np.ascontiguousarray(kind, np.int64), FLAT,
+                    ROUNDING * np.finfo(np.float64).eps)
 
 
 @numba.njit(cache=True)
-def _flat_nb(p, v, flat):  # noqa: ANN001, ANN202
+def _flat_nb(p, v, kind, flat, rounding):  # noqa: ANN001, ANN202
     out = np.empty(len(v), np.bool_)
     e = np.empty((6, 3))
     for i in range(len(v)):
@@ -844,6 +856,15 @@ def _flat_nb(p, v, flat):  # noqa: ANN001, ANN202
         for r in range(6):
             l2 = max(l2, e[r, 0] ** 2 + e[r, 1] ** 2 + e[r, 2] ** 2)
         out[i] = vol6 < flat * l2 ** 1.5
+        if out[i] and kind[i] == 2:
+            # in-plane edges a = q0q1 (lower slice) and b = q2q3 (upper slice)
+            x = 0.0
+            for q in (q0, q1, q2, q3):
+                x = max(x, abs(p[q, 0]), abs(p[q, 1]))
+            cross = abs(e[0, 0] * e[5, 1] - e[0, 1] * e[5, 0])
+            la = (e[0, 0] ** 2 + e[0, 1] ** 2) ** 0.5
+            lb = (e[5, 0] ** 2 + e[5, 1] ** 2) ** 0.5
+            out[i] = cross <= rounding * x * (la + lb)
     return out
 
 
@@ -938,7 +959,7 @@ def _break_slivers(S: list[SlicePoints], z: NDArray[np.float64], slab_tets: list
         if not len(i):
             continue
         P = _slab_points(S, z, k)
-        i = i[_flat(P, v[i])]
+        i = i[_flat(P, v[i], kind[i])]
         if not len(i):
             continue
         cr = _crossing_diagonals(P, v[i])
