@@ -458,15 +458,12 @@ def reconstruct(
     if len(out_tets) == 0:
         raise MeshingError("the reconstruction is empty: no slab joins two slices")
     # drop unused points (frame, exterior Steiner points); renumber in place, in blocks
-    used_p = np.zeros(n_points, bool)
-    for a in range(0, len(out_tets), BLOCK):
-        used_p[out_tets[a:a + BLOCK].ravel()] = True
+    used_p = _used_nb(out_tets, n_points)
     remap = np.full(n_points, -1, np.int64)
     remap[used_p] = np.arange(int(used_p.sum()))
     if _debug is not None:
         _debug.update(points=np.concatenate(pts), remap=remap, S=S, classes=classes)
-    for a in range(0, len(out_tets), BLOCK):
-        out_tets[a:a + BLOCK] = remap[out_tets[a:a + BLOCK]]
+    _renumber_nb(out_tets, remap)
     if smooth:
         cid, ca, cb, clam = ((np.concatenate(c) for c in zip(*to_smooth)) if to_smooth else
                              (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)),
@@ -868,8 +865,26 @@ def _flat_nb(p, v, kind, flat, rounding):  # noqa: ANN001, ANN202
     return out
 
 
-#: Rows per block of the whole-mesh passes (renumbering, volumes).
+#: Rows per block of the whole-mesh volume pass.
 BLOCK = 1 << 20
+
+
+@numba.njit(cache=True)
+def _used_nb(tets, n):  # noqa: ANN001, ANN202
+    """Which of ``n`` points some tet uses (one pass, no index copies of the tets)."""
+    used = np.zeros(n, np.bool_)
+    for i in range(len(tets)):
+        for c in range(4):
+            used[tets[i, c]] = True
+    return used
+
+
+@numba.njit(cache=True)
+def _renumber_nb(tets, remap):  # noqa: ANN001, ANN202
+    """``tets = remap[tets]`` in place (one pass: numpy's would gather a copy per block)."""
+    for i in range(len(tets)):
+        for c in range(4):
+            tets[i, c] = remap[tets[i, c]]
 
 
 def _append(out: NDArray, rows: NDArray) -> None:
