@@ -379,24 +379,37 @@ def test_contour_edges_split_in_a_middle_slice():
     assert len(dbg["S"][1].xy) > len(before.xy)
 
 
-def test_cross_edges_are_the_lower_upper_pairs_of_each_tet():
-    """Each tet's cross edges are exactly its (slice k vertex, slice k+1 vertex) pairs,
-    3, 4 or 3 of them for 3, 2 or 1 slice-k vertices, then -1 padding."""
-    from slicefem.meshing._subdivide import cross_edges
+def test_cut_vertices_number_the_distinct_cross_edges_of_the_kept_tets_in_order():
+    """Each kept tet's cross edges are exactly its (lower vertex, upper vertex) pairs, 3,
+    4 or 3 of them for 3, 2 or 1 lower vertices, then -1 padding, in the order of
+    :func:`pieces`' templates; every distinct edge gets one id, ``first`` on in the
+    order of the edges (lower id, then upper id), and rows not kept get none. Lower ids
+    offset (the n-layer case) and a lower vertex with many cross edges (a sorted bucket,
+    not an insertion sort) included."""
+    from slicefem.meshing._subdivide import cut_vertices
 
     rng = np.random.default_rng(3)
-    nA = 50
-    kind = rng.integers(1, 4, 200)
-    v = np.array([np.r_[np.sort(rng.choice(nA, c, replace=False)),
-                        np.sort(rng.choice(nA, 4 - c, replace=False)) + nA] for c in kind])
-    out = cross_edges(kind, v)
-    assert out.shape == (200, 4, 2)
-    for t in range(200):
-        lo, up = v[t, :kind[t]], v[t, kind[t]:]
-        want = {(a, b) for a in lo for b in up}
-        got = [tuple(e) for e in out[t] if e[0] >= 0]
-        assert len(got) == len(want) and set(got) == want
-        assert np.all(out[t, len(got):] == -1)
+    lo, nA, nB = 1000, 50, 60
+    kind = rng.integers(1, 4, 400)
+    v = np.array([np.r_[np.sort(rng.choice(nA, c, replace=False)) + lo,
+                        np.sort(rng.choice(nB, 4 - c, replace=False))] for c in kind])
+    kind[:40] = 1                   # vertex 7 below: many cross edges
+    v[:40] = np.c_[np.full(40, lo + 7), np.sort(rng.choice(nB, (40, 3)), axis=1)]
+    keep = rng.random(400) < 0.7
+    cut, edges = cut_vertices(kind, v, keep, (lo, lo + nA), 5000)
+    assert cut.shape == (400, 4)
+    want = sorted({(int(a), int(b)) for t in np.flatnonzero(keep)
+                   for a in v[t, :kind[t]] for b in v[t, kind[t]:]})
+    assert [tuple(e) for e in edges.tolist()] == want
+    slots = {3: [(0, 3), (1, 3), (2, 3)], 2: [(0, 2), (0, 3), (1, 2), (1, 3)],
+             1: [(0, 1), (0, 2), (0, 3)]}
+    for t in range(400):
+        if not keep[t]:
+            assert np.all(cut[t] == -1)
+            continue
+        e = [(int(v[t, a]), int(v[t, b])) for a, b in slots[int(kind[t])]]
+        assert cut[t, :len(e)].tolist() == [5000 + want.index(x) for x in e]
+        assert np.all(cut[t, len(e):] == -1)
 
 
 def test_contour_distance_equals_distance_to_all_edges():

@@ -17,7 +17,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["cross_edges", "split_prisms", "pieces", "pieces_layers", "orient_positive"]
+__all__ = ["cut_vertices", "split_prisms", "pieces", "pieces_layers", "orient_positive"]
 
 
 def split_prisms(pr: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -214,31 +214,95 @@ def _pieces_nb(kind, X, lower, upper, parity, templates, det_sign):  # noqa: ANN
     return tets, parent, lay
 
 
-def cross_edges(kind: NDArray[np.int64], v: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Cross edges ``(lower id, upper id)`` per tet, in the order :func:`pieces` uses for
-    ``cut``: ``(m, 4, 2)``, -1 padded (numba, one pass)."""
-    return _cross_edges_nb(np.ascontiguousarray(kind, np.int64), np.ascontiguousarray(v, np.int64))
+def cut_vertices(kind: NDArray[np.int64], v: NDArray[np.int64], keep: NDArray[np.bool_] | None,
+                 low: tuple[int, int], first: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Cut vertices of the cross edges of the kept tets: one per distinct edge (lower
+    vertex, upper vertex), numbered from ``first`` in the order of the edges (by lower
+    id, then upper id). Numba: the edges are bucketed by their lower vertex, no sort of
+    all of them.
+
+    Parameters
+    ----------
+    kind, v : (m,) int, (m, 4) int
+        As for :func:`pieces` (any ids; the ``kind`` lower vertices of a row first).
+    keep : (m,) bool or None
+        The tets to cut (None: all).
+    low : (lo, hi)
+        Every lower vertex id lies in ``[lo, hi)``.
+    first : int
+        Id of the first cut vertex.
+
+    Returns
+    -------
+    cut : (m, 4) int
+        Cut vertex of each cross edge, in the order :func:`pieces` takes them (T31 ad,
+        bd, cd; T22 rp, rq, sp, sq; T13 ab, ac, ad), -1 padded; -1 on rows not kept.
+    edges : (c, 2) int
+        The edge of each cut vertex ``first + i``.
+    """
+    kind = np.ascontiguousarray(kind, np.int64)
+    keep = np.ones(len(kind), np.bool_) if keep is None else np.ascontiguousarray(keep, np.bool_)
+    return _cut_vertices_nb(kind, np.ascontiguousarray(v, np.int64), keep, int(low[0]),
+                            int(low[1]), int(first))
 
 
 @numba.njit(cache=True, nogil=True)
-def _cross_edges_nb(kind, v):  # noqa: ANN001, ANN202
+def _cross_edge(kind, v, t, c):  # noqa: ANN001, ANN202
+    """Cross edge ``c`` of tet ``t`` (lower, upper), in the order of :func:`cut_vertices`."""
+    if kind == 3:
+        return v[t, c], v[t, 3]
+    if kind == 2:
+        return v[t, c // 2], v[t, 2 + c % 2]
+    return v[t, 0], v[t, 1 + c]
+
+
+@numba.njit(cache=True, nogil=True)
+def _cut_vertices_nb(kind, v, keep, lo, hi, first):  # noqa: ANN001, ANN202
     m = len(kind)
-    out = np.full((m, 4, 2), -1, np.int64)
+    nb = hi - lo
+    start = np.zeros(nb + 1, np.int64)
+    n_cross = np.zeros(m, np.int64)
     for t in range(m):
-        k = kind[t]
-        if k == 3:
-            for c in range(3):
-                out[t, c, 0] = v[t, c]
-                out[t, c, 1] = v[t, 3]
-        elif k == 2:
-            for c in range(4):
-                out[t, c, 0] = v[t, c // 2]
-                out[t, c, 1] = v[t, 2 + c % 2]
-        elif k == 1:
-            for c in range(3):
-                out[t, c, 0] = v[t, 0]
-                out[t, c, 1] = v[t, 1 + c]
-    return out
+        if keep[t] and 1 <= kind[t] <= 3:
+            n_cross[t] = 4 if kind[t] == 2 else 3
+            for c in range(n_cross[t]):
+                a, _ = _cross_edge(kind[t], v, t, c)
+                start[a - lo + 1] += 1
+    for i in range(nb):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    up = np.empty(start[nb], np.int64)
+    slot = np.empty(start[nb], np.int64)   # 4 t + c
+    for t in range(m):
+        for c in range(n_cross[t]):
+            a, b = _cross_edge(kind[t], v, t, c)
+            i = fill[a - lo]
+            fill[a - lo] += 1
+            up[i], slot[i] = b, 4 * t + c
+    # each bucket by upper id (ties are one edge: their order does not matter)
+    for a in range(nb):
+        s, e = start[a], start[a + 1]
+        if e - s > 16:
+            o = np.argsort(up[s:e])
+            up[s:e], slot[s:e] = up[s:e][o], slot[s:e][o]
+            continue
+        for i in range(s + 1, e):
+            x, y = up[i], slot[i]
+            j = i
+            while j > s and up[j - 1] > x:
+                up[j], slot[j] = up[j - 1], slot[j - 1]
+                j -= 1
+            up[j], slot[j] = x, y
+    cut = np.full((m, 4), -1, np.int64)
+    edges = np.empty((start[nb], 2), np.int64)
+    u = -1
+    for a in range(nb):
+        for i in range(start[a], start[a + 1]):
+            if i == start[a] or up[i] != up[i - 1]:
+                u += 1
+                edges[u, 0], edges[u, 1] = a + lo, up[i]
+            cut[slot[i] // 4, slot[i] % 4] = first + u
+    return cut, edges[:u + 1].copy()
 
 
 def pieces_layers(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64],
@@ -293,15 +357,10 @@ def pieces_layers(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np
         for b in range(a + 1, 4):
             inv += o[:, a] > o[:, b]
     odd2 = (inv % 2).astype(bool)
-    cr = cross_edges(kind2, v2)
-    valid = cr[..., 0] >= 0
-    ck = cr[..., 0] * (np.int64(1) << 32) + cr[..., 1]
-    uk, ui = np.unique(ck[valid], return_inverse=True)
-    cut2 = np.full(cr.shape[:2], -1, np.int64)
-    cut2[valid] = first_new + ui
+    cut2, e2 = cut_vertices(kind2, v2, None, (first_cut, first_new), first_new)
     t2, p2, l2, new2 = pieces_layers(kind2, v2, cut2, [k[par] for k in keep[1:]], odd2,
-                                     first_new, first_new + len(uk))
-    new_edges = [np.c_[uk >> 32, uk & ((np.int64(1) << 32) - 1)], *new2]
+                                     first_new, first_new + len(e2))
+    new_edges = [e2, *new2]
     tets = np.concatenate([t1[low], t2])
     parent = np.concatenate([p1[low], par[p2]])
     layer = np.concatenate([np.zeros(int(low.sum()), np.int8), (l2 + 1).astype(np.int8)])

@@ -68,7 +68,7 @@ from slicefem.meshing._repair import (
 from slicefem.meshing._slab import delaunay_3
 from slicefem.meshing._slice import SlicePoints, slice_point_sets
 from slicefem.meshing._smooth import move_cut_vertices, target_lambda
-from slicefem.meshing._subdivide import cross_edges, pieces, pieces_layers
+from slicefem.meshing._subdivide import cut_vertices, pieces, pieces_layers
 from slicefem.meshing.resample import resampled
 
 __all__ = ["Reconstruction", "reconstruct"]
@@ -457,7 +457,7 @@ def reconstruct(
     ts = time.perf_counter()
     if len(out_tets) == 0:
         raise MeshingError("the reconstruction is empty: no slab joins two slices")
-    # drop unused points (frame, exterior Steiner points); renumber in place, in blocks
+    # drop unused points (frame, exterior Steiner points); renumber in place
     used_p = _used_nb(out_tets, n_points)
     remap = np.full(n_points, -1, np.int64)
     remap[used_p] = np.arange(int(used_p.sum()))
@@ -587,13 +587,8 @@ def _slab_stage(k, S, z, classes, slab_tets, R, three, offsets, first_point,  # 
     ts = time.perf_counter()
     used = np.flatnonzero(lower | upper)
     # cut vertices: one per cross edge of a kept tet
-    cross = cross_edges(kind[used], v[used])          # (u, 4, 2), -1 padded
-    valid = cross[..., 0] >= 0
-    ck = cross[..., 0] * (np.int64(1) << 32) + cross[..., 1]
-    uk, inv = np.unique(ck[valid], return_inverse=True)
-    cut = np.full(cross.shape[:2], -1, np.int64)
-    cut[valid] = n_points + inv
-    ea, eb = uk >> 32, uk & ((np.int64(1) << 32) - 1)
+    cut_all, cross = cut_vertices(kind, v, lower | upper, (0, nA), n_points)
+    ea, eb = cross[:, 0], cross[:, 1]
     pa = np.c_[S[k].xy, np.full(nA, z[k])]
     pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
     # the first cut plane, λ = 1/n
@@ -602,8 +597,6 @@ def _slab_stage(k, S, z, classes, slab_tets, R, three, offsets, first_point,  # 
     # global ids of slab vertices
     g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
     vg = g[v[used]]
-    cut_all = np.full((len(kind), 4), -1, np.int64)
-    cut_all[used] = cut
     vg_all = np.zeros((len(kind), 4), np.int64)
     vg_all[used] = vg
     to_smooth = None
