@@ -477,8 +477,8 @@ def test_sliver_test_takes_rounding_slivers_not_thin_t22s():
 def test_fine_contours_need_no_sliver_steiner_points():
     """Two 4000-point circles (radii 0.75 and 0.25, one apart): the thin T22s between the
     small circle's edges and the large one's chords are no slivers, so no Steiner points
-    or extra rounds (taking them for slivers added 6,600 points in two rounds and left
-    non-positive tets, non-manifold edges and vertices)."""
+    or extra rounds (taking them for slivers took two more rounds, gave 27,199 mesh points
+    instead of 20,581 and left non-positive tets)."""
     t = np.linspace(0.0, 2.0 * np.pi, 4000, endpoint=False)
     ring = np.c_[np.cos(t), np.sin(t)]
     st = ContourStack.from_arrays([0.0, 1.0], [[0.75 * ring], [0.25 * ring]])
