@@ -95,13 +95,16 @@ def test_boundary_point_set_only_grows_and_added_points_lie_on_old_faces(gentle)
     old_pts = {tuple(x) for x in mesh.points[np.unique(old_s.faces)]}
     new_pts = {tuple(x) for x in out.points[np.unique(new_s.faces)]}
     assert old_pts <= new_pts
-    # Every added boundary point is on a cap (z = 0 or z = 0.2) inside the old cap polygon.
+    # Every added boundary point is on a cap (z = 0 or z = 0.2) inside the old cap polygon,
+    # or on the outer wall between the slices (the refined needle pairs), on an old face.
     added = np.array(sorted(new_pts - old_pts))
-    if len(added):
-        assert np.isin(added[:, 2], [0.0, 0.2]).all()
-        r = np.linalg.norm(added[:, :2], axis=1)
-        scale = np.where(added[:, 2] == 0.0, 1.0, 0.9)
-        assert (r < scale * np.cos(np.pi / 96) + 1e-12).all()  # inside the inscribed circle
+    assert len(added)
+    cap = np.isin(added[:, 2], [0.0, 0.2])
+    r = np.linalg.norm(added[cap, :2], axis=1)
+    scale = np.where(added[cap, 2] == 0.0, 1.0, 0.9)
+    assert (r < scale * np.cos(np.pi / 96) + 1e-12).all()  # inside the inscribed circle
+    wall = added[~cap]
+    assert len(wall) and (imp._dist_to_faces(wall, mesh.points, old_s.faces) <= 1e-12).all()
     # Same surface as a point set: equal area and enclosed volume.
     assert new_s.area == pytest.approx(old_s.area, rel=1e-12)
     assert new_s.volume == pytest.approx(old_s.volume, rel=1e-12)
@@ -373,7 +376,9 @@ def test_optimise_worst_places_free_vertices_and_raises_the_worst_angle():
 @pytest.mark.slow
 def test_size_field_refines_where_asked():
     mesh, stack = extruded()
-    fine = SizeField(0.5, (Refinement("region", 0.07, (), 2),))
+    # Finer than the pulp wall's contour spacing (48 points on r = 0.4: 0.052), which the
+    # walls get without a size field (their coplanar needle pairs refined to it).
+    fine = SizeField(0.5, (Refinement("region", 0.045, (), 2),))
     a, _ = improve(mesh, stack)
     b, rep = improve(mesh, stack, size=fine)
     assert a is not mesh and b is not mesh
@@ -385,7 +390,7 @@ def test_size_field_refines_where_asked():
     assert n_in(b, 2) > 1.8 * n_in(a, 2)
     # Edge lengths in the pulp follow the size (within a mesher's slack).
     e = b.points[b.tets[b.region == 2]][:, [0, 0, 0, 1, 1, 2]] - b.points[b.tets[b.region == 2]][:, [1, 2, 3, 2, 3, 3]]
-    assert np.median(np.linalg.norm(e, axis=2)) < 0.1
+    assert np.median(np.linalg.norm(e, axis=2)) < 0.06
 
 
 def test_size_field_evaluation_and_parsing():

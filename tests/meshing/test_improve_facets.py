@@ -161,3 +161,105 @@ def test_points_on_segments_lift_the_bound_and_keep_the_geometry(pulp_roof, monk
     assert rep.geometry["kept"] and rep.geometry["added_points"] >= w1
     assert rep.verification["passed"]
     assert rep.after["min_dihedral"]["min"] >= rep.before["min_dihedral"]["min"]
+
+
+def _containing(old_tri, q):
+    """Per point of ``q``: the old triangle nearest to it and the distance."""
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(old_tri.mean(axis=1)).query(q, k=min(24, len(old_tri)))
+    d = np.stack([imp._tri_point_dist2(q, old_tri[idx[:, j]]) for j in range(idx.shape[1])], axis=1)
+    j = d.argmin(axis=1)
+    return idx[np.arange(len(q)), j], np.sqrt(d[np.arange(len(q)), j])
+
+
+def _angles(tri):
+    out = []
+    for j in range(3):
+        u, w = tri[:, (j + 1) % 3] - tri[:, j], tri[:, (j + 2) % 3] - tri[:, j]
+        out.append(np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), (u * w).sum(axis=1))))
+    return np.array(out).T
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    pytest.importorskip("CGAL")
+    from slicefem.cases import CASES
+    from slicefem.meshing.reconstruct import reconstruct
+
+    stack = CASES["cylinder"].build()  # 64-point circles 0.3 apart: walls of 0.098 x 0.3 needles
+    return stack, reconstruct(stack).mesh
+
+
+def test_side_patches_are_refined_on_the_old_faces_and_conform(cylinder, monkeypatch):
+    """The coplanar needle pairs between like contours (rectangles) get points on their
+    slanted edges and inside: every new side triangle lies in an old side facet, with its
+    orientation and cells; per cell pair the area is the old one; every cell's facets
+    still close up (each edge of them used exactly twice: no T-junction where two patches
+    or a patch and a slice plane meet); the needles (min angle 18 deg) are gone."""
+    stack, mesh = cylinder
+    planes = imp.slice_planes(mesh, stack)
+    tol = imp._tol(mesh)
+    with monkeypatch.context() as mp:
+        mp.setattr(imp, "_PATCH_MIN_CORNER", 361.0)  # no patch refinable: the facets as they come
+        P0, F0, pr0, ncell, _ = imp._refined_facets(mesh, planes, None, 1.3)
+    P, F, pr, ncell1, _ = imp._refined_facets(mesh, planes, None, 1.3)
+    assert ncell1 == ncell and np.array_equal(P[:len(P0)], P0)
+    side0 = imp._plane_index(P0, F0, planes, tol) < 0
+    side = imp._plane_index(P, F, planes, tol) < 0
+    assert np.array_equal(np.sort(F[~side], axis=1), np.sort(F0[~side0], axis=1))  # planes unchanged
+    old = P0[F0[side0]]
+    new = P[F[side]]
+    assert len(new) > 1.5 * len(old)
+    # Every new vertex and centroid on an old side facet; the centroid's facet has the
+    # same cells and orientation.
+    _, dv = _containing(old, new.reshape(-1, 3))
+    which, dc = _containing(old, new.mean(axis=1))
+    assert dv.max() <= tol and dc.max() <= tol
+    assert np.array_equal(pr[side], pr0[side0][which])
+    n_old = np.cross(old[:, 1] - old[:, 0], old[:, 2] - old[:, 0])[which]
+    n_new = np.cross(new[:, 1] - new[:, 0], new[:, 2] - new[:, 0])
+    assert (np.einsum("ij,ij->i", n_old, n_new) > 0).all()
+    area = lambda t: 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)  # noqa: E731
+    for p in np.unique(pr0[side0], axis=0):
+        a0 = area(old[(pr0[side0] == p).all(axis=1)]).sum()
+        assert area(new[(pr[side] == p).all(axis=1)]).sum() == pytest.approx(a0, rel=1e-12)
+    # Conforming: each cell's facets form a closed surface.
+    n = len(P)
+    for c in range(ncell):
+        fc = F[(pr == c).any(axis=1)]
+        if len(fc) == 0:
+            continue
+        e = np.sort(np.r_[fc[:, [0, 1]], fc[:, [1, 2]], fc[:, [2, 0]]], axis=1)
+        assert (np.unique(e[:, 0] * n + e[:, 1], return_counts=True)[1] == 2).all(), c
+    # The needles are gone: the worst side triangle angle was about 18 deg.
+    assert _angles(old).min() < 20 and _angles(new).min() > 30
+
+
+def test_side_patches_beside_a_needle_are_left_whole():
+    """A rectangle of two coplanar triangles gets points on a slanted edge only where the
+    patch across it is refinable too: beside a lone needle facet, nothing is split (one
+    split side against a whole one leaves flat triangles)."""
+    # A wall between z = 0 and z = 1: rectangle (0..0.25) x z, then a needle triangle.
+    P = np.array([[0, 0, 0], [0.25, 0, 0], [0.25, 0, 1], [0, 0, 1], [0.27, 0.05, 0.5]], float)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2]])
+    pairs = np.array([[-1, 0]] * 3)
+    planes = np.array([0.0, 1.0])
+    n = len(P)
+    ek = lambda e: np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])  # noqa: E731
+    e = np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1)
+    keys = ek(e.reshape(-1, 2)).reshape(-1, 3)
+    vk = imp._plane_index(P, np.arange(n)[:, None].repeat(3, axis=1), planes, 1e-12)
+    inplane = (vk[e[..., 0]] >= 0) & (vk[e[..., 0]] == vk[e[..., 1]])
+    label, merged, refinable = imp._side_patches(P, faces, pairs, keys, inplane)
+    assert label[0] == label[1] != label[2] and merged.sum() == 2  # the diagonal, from both sides
+    assert refinable[label[0]] and not refinable[label[2]]  # the needle's corner is sharp
+    P2, F2, p2 = imp._refine_side_facets(P, faces, pairs, {}, ek, planes, 1e-12, 28.0)
+    assert len(P2) == len(P) and np.array_equal(F2, faces)
+    # Without the needle, the rectangle's slanted edges (length 1, contour spacing 0.25)
+    # get 3 points each and the rectangle is re-triangulated.
+    P3, F3, _ = imp._refine_side_facets(P, faces[:2], pairs[:2], {}, ek, planes, 1e-12, 28.0)
+    on_edges = np.abs(P3[len(P):, 0] - 0.0) < 1e-12
+    on_edges |= np.abs(P3[len(P):, 0] - 0.25) < 1e-12
+    assert on_edges.sum() == 6 and len(F3) > 8
+    assert _angles(P3[F3]).min() > 28

@@ -18,6 +18,11 @@ is given; run on the best candidates in turn, not on every one) is kept:
    on it, points are added on that edge only (graded from the vertex's foot), and the
    facets beside it (boundary and interfaces between the slices) are split at them. New
    points lie in the plane inside the old faces or on their edges.
+   Between the slices, coplanar side facets are joined into planar patches (the
+   rectangle or trapezoid of two needle triangles between two like contours); where
+   the patches are well-cornered, their slanted edges are split to about the contour
+   spacing and each patch is re-triangulated in its plane, so the needles become
+   well-shaped triangles (:func:`_refine_side_facets`; new points on the old faces).
 2. **Re-mesh the cells** between the constraint facets, one cell at a time (the facets
    between cells are fixed, so the cells' meshes conform): Gmsh with the Netgen optimiser
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
@@ -710,9 +715,9 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         points.append(np.c_[new_xy, np.full(len(new_xy), z0)])
         out_faces.append(gid[t])
         out_pairs.append(fp[where])
-    P = np.concatenate(points)
-    if split:
-        out_faces[0], out_pairs[0] = _fan_split(P, of, pair[other], split, ek)
+    P, out_faces[0], out_pairs[0] = _refine_side_facets(
+        np.concatenate(points), of, pair[other], split, ek, planes, _tol(mesh), min_angle,
+        size, np.c_[r0[other], r1[other]])
     F = np.concatenate(out_faces).astype(np.int64)
     pairs = np.concatenate(out_pairs)
     return P, F, pairs, ncell, cell
@@ -851,6 +856,241 @@ def _fan_split(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[
     keep[rows] = False
     return (np.r_[faces[keep], np.array(new_f, np.int64).reshape(-1, 3)],
             np.r_[pairs[keep], np.array(new_p, np.int64).reshape(-1, 2)])
+
+
+#: A patch of coplanar side facets gets points on its slanted edges only where every
+#: corner of it is at least this (degrees): a patch with a sharp corner (a lone needle
+#: facet between two slices) keeps one needle whatever points its edges get, and more
+#: of them (offset circles with every slanted edge split: min / 1% dihedral
+#: 16.2/20.1 -> 10.1/17.0 deg).
+_PATCH_MIN_CORNER = 40.0
+
+
+def _refine_side_facets(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[np.int64],
+                        split: dict[int, dict[int, NDArray[np.float64]]], ek: Callable,
+                        planes: NDArray[np.float64], tol: float, min_angle: float,
+                        size: SizeField | None = None, regions: NDArray[np.int64] | None = None
+                        ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+    """The facets between the slices (boundary, interfaces) refined with points on them.
+
+    Side facets that are coplanar (to rounding), oriented alike, with the same cells on
+    both sides and joined through a slanted edge (not in a slice plane) that no other
+    facet shares form a *patch* (:func:`_side_patches`): a planar polygon, e.g. the
+    rectangle of two needle triangles between two identical contours. Where every
+    corner of a patch is at least :data:`_PATCH_MIN_CORNER`, and so for every patch
+    beside it through a slanted edge, in turn, its slanted edges get points
+    (:func:`_edge_params`: a rule of the edge alone, so the patches on both sides of an
+    edge get the same ones) and the patch is re-triangulated in its plane (Triangle, every old vertex and the edges'
+    points kept, ``-YY``: new points inside only): the needles become triangles of about
+    the contour spacing. The in-plane edges (contours, interfaces) carry only the points
+    the plane refinement put there (``split``). The other facets are fanned at those
+    (:func:`_fan_split`) and otherwise kept.
+
+    ``size`` (with ``regions``, the regions on both sides of each facet) caps the
+    spacing. Returns points (``P`` then the new ones), faces (same orientation as the
+    facet each lies in) and their cell pairs."""
+    if len(faces) == 0:
+        return P, faces, pairs
+    n0 = len(P)
+    vk = _plane_index(P, np.arange(n0)[:, None].repeat(3, axis=1), planes, tol)
+    e = np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1)  # (f, 3, 2)
+    keys = ek(e.reshape(-1, 2)).reshape(-1, 3)
+    inplane = (vk[e[..., 0]] >= 0) & (vk[e[..., 0]] == vk[e[..., 1]])
+    label, merged, refinable = _side_patches(P, faces, pairs, keys, inplane)
+    # The slanted edges between patches get points only where every patch on them is
+    # refined: refinable, and so are all the patches beside it, through its slanted
+    # edges, in turn (a patch with one edge split and another whole gets flat triangles:
+    # offset circles, square-circle and merge min dihedral 16.2, 17.4, 18.8 deg ->
+    # 14.8, 16.0, 16.9 deg without this rule).
+    bnd = ~inplane & ~merged
+    bk = keys[bnd]
+    blab = label[np.nonzero(bnd)[0]]
+    uk, inv = np.unique(bk, return_inverse=True)
+    inv = inv.reshape(-1)
+    good = refinable.copy()
+    while True:  # a patch beside one that is not refined is not refined either
+        edge_ok = np.ones(len(uk), bool)
+        np.logical_and.at(edge_ok, inv, good[blab])
+        new_good = good.copy()
+        np.logical_and.at(new_good, blab, edge_ok[inv])
+        if (new_good == good).all():
+            break
+        good = new_good
+    be = e[bnd]
+    ok_edge = dict(zip(uk.tolist(), edge_ok.tolist(), strict=True))
+    ends = {k: (min(a, b), max(a, b)) for k, (a, b) in zip(bk.tolist(), be.tolist(), strict=True)}
+    if not any(ok_edge.values()):
+        return (P, *_fan_split(P, faces, pairs, split, ek)) if split else (P, faces, pairs)
+    h = _vertex_sizes(P, e, keys, inplane, split)
+    if size is not None:
+        fp = P[faces].reshape(-1, 3)
+        for side in (0, 1):
+            reg = np.repeat(regions[:, side], 3) if regions is not None else None
+            np.minimum.at(h, faces.ravel(), size(fp, reg))
+    new_pts = [P]
+    n_new = n0
+    chains: dict[int, list[int]] = {}
+    for k, yes in ok_edge.items():
+        a, b = ends[k]
+        t = _edge_params(float(np.linalg.norm(P[b] - P[a])), float(h[a]), float(h[b])) if yes else []
+        chains[k] = [a, *range(n_new, n_new + len(t)), b]
+        if len(t):
+            new_pts.append(P[a] + np.asarray(t)[:, None] * (P[b] - P[a]))
+            n_new += len(t)
+    P = np.concatenate(new_pts)
+    new_pts = [P]
+    redo = np.zeros(len(faces), bool)
+    for f, j in zip(*np.nonzero(bnd), strict=True):
+        redo[f] |= len(chains[int(keys[f, j])]) > 2
+    redo_lab = np.unique(label[redo])
+    redo = np.isin(label, redo_lab)
+    out_f, out_p = [], []
+    if split:
+        kf, kp = _fan_split(P, faces[~redo], pairs[~redo], split, ek)
+    else:
+        kf, kp = faces[~redo], pairs[~redo]
+    out_f.append(kf)
+    out_p.append(kp)
+    area_of = np.sqrt(3.0) / 4.0
+    for lab in redo_lab.tolist():
+        fs = np.flatnonzero(label == lab)
+        segs = []
+        for f in fs:
+            for j in range(3):
+                if merged[f, j]:
+                    continue
+                k = int(keys[f, j])
+                if inplane[f, j]:
+                    a, b = int(e[f, j, 0]), int(e[f, j, 1])
+                    ch = _chain(a, b, split.get(k, {}), lambda q, a=a: P[q] - P[a], P[b] - P[a])
+                else:
+                    ch = chains[k]
+                segs += list(zip(ch[:-1], ch[1:], strict=True))
+        seg = np.array(segs, np.int64)
+        used = np.unique(np.r_[faces[fs].ravel(), seg.ravel()])
+        loc = np.full(len(P), -1)
+        loc[used] = np.arange(len(used))
+        a, b, c = P[faces[fs[0]]]
+        nrm = np.cross(b - a, c - a)
+        nrm /= np.linalg.norm(nrm)
+        e1 = (b - a) / np.linalg.norm(b - a)
+        e2 = np.cross(nrm, e1)
+        xy = (P[used] - a) @ np.c_[e1, e2]
+        hmax = float(np.max(h[faces[fs]]))
+        v, t, _ = _refine_plane(xy, None, loc[seg], lambda c2, hm=hmax: np.full(len(c2), area_of * hm * hm),
+                                min_angle)
+        cc = v[t].mean(axis=1)
+        t = t[np.asarray(_finder(xy, loc[faces[fs]])(cc[:, 0], cc[:, 1]), np.int64) >= 0]
+        gid = np.r_[used, n_new + np.arange(len(v) - len(used))]
+        if len(v) > len(used):
+            new_pts.append(a + v[len(used):, :1] * e1 + v[len(used):, 1:] * e2)
+            n_new += len(v) - len(used)
+        out_f.append(gid[t])
+        out_p.append(np.repeat(pairs[fs[:1]], len(t), axis=0))
+    return np.concatenate(new_pts), np.concatenate(out_f).astype(np.int64), np.concatenate(out_p)
+
+
+def _side_patches(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[np.int64],
+                  keys: NDArray[np.int64], inplane: NDArray[np.bool_]
+                  ) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Coplanar side facets joined into patches (see :func:`_refine_side_facets`).
+
+    Returns the patch of each facet, which facet edges lie inside their patch (``(f, 3)``)
+    and per patch whether every corner is at least :data:`_PATCH_MIN_CORNER`."""
+    nf = len(faces)
+    tri = P[faces]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
+    flat_k = keys.ravel()
+    owner = np.repeat(np.arange(nf), 3)
+    order = np.argsort(flat_k, kind="stable")
+    ks = flat_k[order]
+    uk, st, cnt = np.unique(ks, return_index=True, return_counts=True)
+    two = (cnt == 2) & ~inplane.ravel()[order[st]]
+    fa, fb = owner[order[st[two]]], owner[order[st[two] + 1]]
+    ext = float(np.ptp(P, axis=0).max()) if len(P) else 1.0
+    off = np.abs(np.einsum("ijk,ik->ij", tri[fb] - tri[fa, :1], nrm[fa])).max(axis=1)
+    join = ((pairs[fa] == pairs[fb]).all(axis=1) & (np.einsum("ij,ij->i", nrm[fa], nrm[fb]) > 0)
+            & (off <= 1e-12 * ext))
+    g = coo_matrix((np.ones(int(join.sum())), (fa[join], fb[join])), shape=(nf, nf))
+    npatch, label = connected_components(g, directed=False)
+    merged = np.zeros(3 * nf, bool)
+    merged[order[st[two][join]]] = True
+    merged[order[st[two][join] + 1]] = True
+    merged = merged.reshape(nf, 3)
+    # Corner angles: per patch and vertex, the sum of its facets' angles there.
+    ang = np.empty((nf, 3))
+    for j in range(3):
+        u = tri[:, (j + 1) % 3] - tri[:, j]
+        w = tri[:, (j + 2) % 3] - tri[:, j]
+        ang[:, j] = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1),
+                                          np.einsum("ij,ij->i", u, w)))
+    n = len(P)
+    pv = (np.repeat(label, 3) * n + faces.ravel())
+    upv, inv = np.unique(pv, return_inverse=True)
+    total = np.bincount(inv.reshape(-1), weights=ang.ravel())
+    on_bnd = np.zeros(len(upv), bool)
+    # A vertex is on its patch's boundary where one of its facet edges there is not merged.
+    for j in range(3):
+        for side in (j, (j + 1) % 3):
+            hit = ~merged[:, j]
+            on_bnd[inv.reshape(nf, 3)[hit, side]] = True
+    corner = np.full(npatch, 360.0)
+    np.minimum.at(corner, upv[on_bnd] // n, total[on_bnd])
+    return label, merged, corner >= _PATCH_MIN_CORNER
+
+
+def _vertex_sizes(P: NDArray[np.float64], e: NDArray[np.int64], keys: NDArray[np.int64],
+                  inplane: NDArray[np.bool_], split: dict[int, dict[int, NDArray[np.float64]]]
+                  ) -> NDArray[np.float64]:
+    """The wanted edge length at each vertex of the side facets: the mean length of its
+    in-plane facet edges (the contour spacing), pieces between the points the plane
+    refinement added counted as edges; at a vertex between the slices, the mean over its
+    facet neighbours that have one (twice); ``inf`` where that leaves none."""
+    hsum = np.zeros(len(P))
+    hcnt = np.zeros(len(P))
+    seen: set[int] = set()
+    for f, j in zip(*np.nonzero(inplane), strict=True):
+        k = int(keys[f, j])
+        if k in seen:
+            continue
+        seen.add(k)
+        a, b = int(e[f, j, 0]), int(e[f, j, 1])
+        ch = np.asarray(_chain(a, b, split.get(k, {}), lambda q, a=a: P[q] - P[a], P[b] - P[a]))
+        ln = np.linalg.norm(P[ch[1:]] - P[ch[:-1]], axis=1)
+        for end in (ch[1:], ch[:-1]):
+            np.add.at(hsum, end, ln)
+            np.add.at(hcnt, end, 1)
+    h = np.where(hcnt > 0, hsum / np.maximum(hcnt, 1), np.inf)
+    # Vertices between the slices: the mean over their facet neighbours that have one.
+    ab = e.reshape(-1, 2)
+    for _ in range(2):
+        miss = ~np.isfinite(h)
+        if not miss[ab].any():
+            break
+        src, dst = np.r_[ab[:, 0], ab[:, 1]], np.r_[ab[:, 1], ab[:, 0]]
+        ok = miss[dst] & np.isfinite(h[src])
+        s2 = np.bincount(dst[ok], weights=h[src[ok]], minlength=len(P))
+        c2 = np.bincount(dst[ok], minlength=len(P))
+        h = np.where(miss & (c2 > 0), s2 / np.maximum(c2, 1), h)
+    return h
+
+
+def _edge_params(length: float, ha: float, hb: float) -> list[float]:
+    """Where a slanted edge of ``length`` with wanted sizes ``ha``, ``hb`` at its ends
+    gets points (fractions from the ``ha`` end, interior ones): ``n`` pieces, ``n`` the
+    rounded integral of ``1/h`` along it (``h`` linear from ``ha`` to ``hb``), their
+    lengths graded geometrically from about ``ha`` to about ``hb``. None where a size is
+    unknown (``inf``)."""
+    if not (0 < ha < np.inf and 0 < hb < np.inf):
+        return []
+    r = hb / ha
+    same = abs(r - 1.0) < 1e-9
+    n = int(round(length / ha if same else length * np.log(r) / (hb - ha)))
+    if n <= 1:
+        return []
+    i = np.arange(1, n) / n
+    return (i if same else (r ** i - 1.0) / (r - 1.0)).tolist()
 
 
 # ---------------------------------------------------------------------------- step 2: volume
