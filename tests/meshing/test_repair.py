@@ -203,3 +203,20 @@ def test_link_and_ring_excess_match_their_definitions():
                 ring += _components_of({i for i in range(n) if k[i]},
                                        [(i, (i + 1) % n) for i in range(n)]) - 1
         assert rp._cyc_excess_nb(bot, n, R) == ring, (bot, R)
+
+
+@pytest.mark.parametrize("keep", [1.0, 0.6])
+def test_level_runs_are_the_runs_of_every_level(keep):
+    """One pass over the incidences gives, per nested solid ``{level > j}`` and per region
+    ``{level == r}``, the runs that :meth:`Rings.runs` counts for that set alone."""
+    kind, v, odd, _ = _slab(keep=keep)
+    for table in (None, rp.LOWER_EDGES):
+        r = rp.Rings(kind, v, odd, table)
+        level = np.random.default_rng(5).integers(0, 4, len(kind))
+        nested = r.level_runs(level, 3)
+        regions = r.level_runs(level, 3, regions=True)
+        assert nested.shape == regions.shape == (3, len(r.edge_keys))
+        for j in range(3):
+            assert np.array_equal(nested[j], r.runs(level > j))
+            assert np.array_equal(regions[j], r.runs(level == j + 1))
+        assert (nested > 1).any() and (regions > 1).any()

@@ -13,6 +13,7 @@ from the exact orientation of the parent); only broken rings are walked in Pytho
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numba
@@ -43,6 +44,15 @@ def _perm_parity(p: NDArray[np.int64]) -> NDArray[np.bool_]:
     return (inv % 2).astype(bool)
 
 
+@functools.lru_cache(maxsize=8)
+def _table_rows(table: tuple) -> NDArray[np.int64]:
+    """Rows ``(kind, sa, sb, sc, sd, parity of the slot permutation)`` of an edge table
+    (``((kind, (slots, ...)), ...)``), computed once per table."""
+    rows = [(typ, *slots, _perm_parity(np.array([slots]))[0]) for typ, ss in table
+            for slots in ss]
+    return np.array(rows, np.int64).reshape(-1, 6)
+
+
 class Rings:
     """Cyclic rings of parents around every cross edge of one slab.
 
@@ -57,8 +67,8 @@ class Rings:
 
     def __init__(self, kind: NDArray[np.int64], v: NDArray[np.int64], odd: NDArray[np.bool_],
                  table: dict | None = None):
-        rows = [(typ, *slots, _perm_parity(np.array([slots]))[0])
-                for typ, ss in (CROSS if table is None else table).items() for slots in ss]
+        rows = _table_rows(tuple((typ, tuple(ss)) for typ, ss in
+                                 (CROSS if table is None else table).items()))
         n = int(v.max()) + 1 if v.size else 1
         if n**3 >= 2**63:
             raise ValueError(f"{n} vertices are too many for int64 ring keys")
@@ -66,7 +76,7 @@ class Rings:
         # (e, c) sorted once give the edges in key order too
         self.parent, edge, from_key, to_key = _incidences_nb(
             np.ascontiguousarray(kind, np.int64), np.ascontiguousarray(v, np.int64),
-            np.ascontiguousarray(odd, np.bool_), np.array(rows, np.int64).reshape(-1, 6), n)
+            np.ascontiguousarray(odd, np.bool_), rows, n)
         (self.edge, self.edge_keys, self.succ, self.closed,
          self.has_pred) = _ring_links_nb(edge, from_key, to_key, np.argsort(from_key))
         self.n = n
@@ -76,6 +86,14 @@ class Rings:
         """Number of runs of kept parents around each edge (a ring or an open fan)."""
         return _run_ends(self.parent, self.succ, self.edge, len(self.edge_keys),
                          np.ascontiguousarray(kept, np.bool_))
+
+    def level_runs(self, level: NDArray[np.int64], R: int, regions: bool = False
+                   ) -> NDArray[np.int64]:
+        """:meth:`runs` of every nested solid ``{level > j}``, ``j < R`` (row ``j``), or
+        with ``regions`` of every region ``{level == r}``, ``1 <= r <= R`` (row ``r - 1``),
+        in one pass: ``(R, e)``."""
+        return _level_run_ends(self.parent, self.succ, self.edge, len(self.edge_keys),
+                               np.ascontiguousarray(level, np.int64), int(R), bool(regions))
 
     def first_incidence(self) -> NDArray[np.int64]:
         """The smallest incidence of each edge."""
@@ -127,6 +145,23 @@ def _run_ends(parent, succ, edge, n_edges, kept):  # noqa: ANN001, ANN202
     for i in range(len(parent)):
         if kept[parent[i]] and not (succ[i] >= 0 and kept[parent[succ[i]]]):
             out[edge[i]] += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _level_run_ends(parent, succ, edge, n_edges, level, R, regions):  # noqa: ANN001, ANN202
+    """:func:`_run_ends` of every level at once (see :meth:`Rings.level_runs`)."""
+    out = np.zeros((R, n_edges), np.int64)
+    for i in range(len(parent)):
+        x = level[parent[i]]
+        y = level[parent[succ[i]]] if succ[i] >= 0 else -1
+        if regions:
+            if 1 <= x <= R and y != x:
+                out[x - 1, edge[i]] += 1
+        else:
+            # kept in {level > j} and its successor not: max(y, 0) <= j < x
+            for j in range(max(y, 0), min(x, R)):
+                out[j, edge[i]] += 1
     return out
 
 
@@ -278,9 +313,10 @@ def repair_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.int8],
     for rnd in range(max_rounds):
         changed = False
         left = 0
+        runs = rings.level_runs(level, R)   # every level, while no repair changes one
         for j in range(R):
             kept = level > j
-            r = rings.runs(kept)
+            r = rings.runs(kept) if changed else runs[j]
             if anchor is not None:
                 r = np.where(anchor[j], r, 0)
             bad = np.flatnonzero(r > 1)
@@ -839,12 +875,11 @@ def repair_region_rings(rings: Rings, level: NDArray[np.int64], own: NDArray[np.
     stats = {"broken": 0, "fixed": 0, "left": 0}
     if R < 2:
         return stats
-    bad = np.zeros(len(rings.edge_keys), bool)
-    for r in range(1, R + 1):
-        bad |= rings.runs(level == r) > 1
-    bad &= rings.closed
+    bad = (rings.level_runs(level, R, regions=True) > 1).any(0) & rings.closed
     if anchor is not None:
         bad &= anchor
+    if not bad.any():
+        return stats
     # the closed rings through each parent, for the excess a move leaves at them
     inc = np.flatnonzero(rings.closed[rings.edge])
     o = np.argsort(rings.parent[inc], kind="stable")
