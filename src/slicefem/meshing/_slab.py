@@ -50,12 +50,16 @@ def delaunay_3(points: NDArray[np.float64]) -> NDArray[np.int64]:
 
 def triangulate(points: NDArray[np.float64]):  # noqa: ANN201
     """CGAL ``Delaunay_triangulation_3`` of ``(n, 3)`` points (exact predicates)."""
-    from CGAL.CGAL_Kernel import Point_3
+    import CGAL.CGAL_Kernel  # noqa: F401 - registers Point_3, so its raw objects own their points
+    from CGAL import _CGAL_Kernel
     from CGAL.CGAL_Triangulation_3 import Delaunay_triangulation_3
 
     dt = Delaunay_triangulation_3()
-    # map over the coordinate columns: half the cost of unpacking a tuple per point
-    dt.insert(list(map(Point_3, *np.asarray(points, dtype=np.float64).T.tolist())))
+    # the points as SWIG's raw Point_3 objects (insert takes them as it takes Point_3s):
+    # 1/8 of the cost of the Python wrapper class, ~2 us a point; map over the coordinate
+    # columns: half the cost of unpacking a tuple per point
+    dt.insert(list(map(_CGAL_Kernel.new_Point_3,
+                       *np.asarray(points, dtype=np.float64).T.tolist())))
     return dt
 
 
