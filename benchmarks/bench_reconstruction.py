@@ -312,7 +312,7 @@ def table_stages(rows: list[dict]) -> str:
                 f"{_f(r.get('peak_rss_reconstruct_mib'), '.0f')} / – / "
                 f"{_f(r['peak_rss_mib'], '.0f')} |")
             continue
-        ver = "yes" if r["passed"] else "no: " + ",".join(r["failed"])
+        ver = _verified(r)
         lines.append(
             f"| {_name(r)} | {r['contour_points']} | {r['slices']} | {r['tets']} | "
             f"{_f(t.get('slices'))} | {_f(t.get('delaunay'))} | {_f(t.get('classify'))} | "
@@ -325,6 +325,13 @@ def table_stages(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _verified(r: dict) -> str:
+    """verify()'s verdict on a row: yes, the failing properties, or why it did not run."""
+    if "verify_error" in r:
+        return f"not run: {r['verify_error']}"
+    return "yes" if r["passed"] else "no: " + ",".join(r["failed"])
+
+
 def table_scaling(rows: list[dict], key: str) -> tuple[str, float, float]:
     ok = [r for r in rows if "error" not in r]
     xs = [r["spec"]["ppc"] if key == "ppc" else r["slices"] for r in ok]
@@ -334,17 +341,18 @@ def table_scaling(rows: list[dict], key: str) -> tuple[str, float, float]:
     e_ours, e_base, e_tets = _fit(xs, ours), _fit(xs, base), _fit(xs, tets)
     label = "points per contour" if key == "ppc" else "slices"
     lines = [f"| {label} | contour pts | tets | total s | CGAL bare s | ratio | ratio of CPU s"
-             " | time × per doubling |", "|---|---|---|---|---|---|---|---|"]
+             " | time × per doubling | verified |", "|---|---|---|---|---|---|---|---|---|"]
     prev = None
     for x, r, t0, tb in zip(xs, ok, ours, base):
         dbl = "–" if prev is None else _f((t0 / prev[1]) ** (np.log(2) / np.log(x / prev[0])))
         lines.append(f"| {x} | {r['contour_points']} | {r['tets']} | {_f(t0)} | {_f(tb)} | "
-                     f"{_f(t0 / tb)} | {_f(r['times']['cpu'] / r['baseline']['cpu'])} | {dbl} |")
+                     f"{_f(t0 / tb)} | {_f(r['times']['cpu'] / r['baseline']['cpu'])} | {dbl} | "
+                     f"{_verified(r)} |")
         prev = (x, t0)
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['spec'].get('ppc', '?')} | – | – | error: {r['error'][:60]} | "
-                         "– | – | – | – |")
+                         "– | – | – | – | – |")
     lines.append(f"\nlog-log exponents: reconstruction **{_f(e_ours)}** (time × "
                  f"{_f(2 ** e_ours)} per doubling), bare CGAL {_f(e_base)}, tets {_f(e_tets)}")
     return "\n".join(lines), e_ours, e_base
