@@ -28,7 +28,7 @@ def cgal_delaunay_tets(points: NDArray[np.float64]) -> tuple[NDArray[np.int64], 
 
     Returns ``(tets, t_insert, t_extract)``. Insertion and extraction are the
     reconstruction's own (:mod:`slicefem.meshing._slab`: CGAL's text dump parsed by numpy,
-    vertex order mapped back through ``finite_vertices()``), so the lower bound pays
+    vertex order mapped back through the dump's exact coordinates), so the lower bound pays
     exactly what the reconstruction pays for its Delaunay step.
     """
     from slicefem.meshing._slab import finite_cells, triangulate
