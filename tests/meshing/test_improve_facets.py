@@ -256,6 +256,14 @@ def test_side_patches_beside_a_needle_are_left_whole():
     assert refinable[label[0]] and not refinable[label[2]]  # the needle's corner is sharp
     P2, F2, p2 = imp._refine_side_facets(P, faces, pairs, {}, ek, planes, 1e-12, 28.0)
     assert len(P2) == len(P) and np.array_equal(F2, faces)
+    # Not spread (the surface improve tries as well): the rectangle is refined, its edge
+    # with the needle stays whole and the needle as it was.
+    P4, F4, _ = imp._refine_side_facets(P, faces, pairs, {}, ek, planes, 1e-12, 28.0, spread=False)
+    added = P4[len(P):]
+    assert len(added) and np.abs(added[:, 1]).max() == 0.0  # in the rectangle's plane
+    on_x0 = np.abs(added[:, 0]) < 1e-12
+    assert on_x0.sum() == 3 and (added[~on_x0, 0] > 1e-12).all() and (added[:, 0] < 0.25 - 1e-12).all()
+    assert any((f == [1, 4, 2]).all() for f in F4)
     # Without the needle, the rectangle's slanted edges (length 1, contour spacing 0.25)
     # get 3 points each and the rectangle is re-triangulated.
     P3, F3, _ = imp._refine_side_facets(P, faces[:2], pairs[:2], {}, ek, planes, 1e-12, 28.0)

@@ -24,7 +24,9 @@ is given; run on the best candidates in turn, not on every one) is kept:
    spacing and each patch is re-triangulated in its plane, so the needles become
    well-shaped triangles (:func:`_refine_side_facets`; new points on the old faces).
 2. **Re-mesh the cells** between the constraint facets, one cell at a time (the facets
-   between cells are fixed, so the cells' meshes conform): Gmsh with the Netgen optimiser
+   between cells are fixed, so the cells' meshes conform), on the surface of step 1 and,
+   where it differs, on the one with every well-cornered side patch refined, also beside
+   a needle (each mesh is a candidate): Gmsh with the Netgen optimiser
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
    optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in
    child processes (two side by side on big inputs), and a cell where it fails, crashes
@@ -606,8 +608,10 @@ def _finder(xy: NDArray[np.float64], tri: NDArray[np.int64]):
 
 
 def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField | None,
-                    plane_factor: float, min_angle: float = 28.0, replane: bool = True):
-    """Step 1: the kept facets with the slice planes re-triangulated.
+                    plane_factor: float, min_angle: float = 28.0, replane: bool = True,
+                    spread: bool = True):
+    """Step 1: the kept facets with the slice planes re-triangulated, and the side
+    patches refined (``spread``: see :func:`_refine_side_facets`).
 
     Returns points (old + new), facet faces, and per face the cells on both sides.
     """
@@ -717,7 +721,7 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         out_pairs.append(fp[where])
     P, out_faces[0], out_pairs[0] = _refine_side_facets(
         np.concatenate(points), of, pair[other], split, ek, planes, _tol(mesh), min_angle,
-        size, np.c_[r0[other], r1[other]])
+        size, np.c_[r0[other], r1[other]], spread)
     F = np.concatenate(out_faces).astype(np.int64)
     pairs = np.concatenate(out_pairs)
     return P, F, pairs, ncell, cell
@@ -869,7 +873,8 @@ _PATCH_MIN_CORNER = 40.0
 def _refine_side_facets(P: NDArray[np.float64], faces: NDArray[np.int64], pairs: NDArray[np.int64],
                         split: dict[int, dict[int, NDArray[np.float64]]], ek: Callable,
                         planes: NDArray[np.float64], tol: float, min_angle: float,
-                        size: SizeField | None = None, regions: NDArray[np.int64] | None = None
+                        size: SizeField | None = None, regions: NDArray[np.int64] | None = None,
+                        spread: bool = True
                         ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
     """The facets between the slices (boundary, interfaces) refined with points on them.
 
@@ -887,7 +892,8 @@ def _refine_side_facets(P: NDArray[np.float64], faces: NDArray[np.int64], pairs:
     (:func:`_fan_split`) and otherwise kept.
 
     ``size`` (with ``regions``, the regions on both sides of each facet) caps the
-    spacing. Returns points (``P`` then the new ones), faces (same orientation as the
+    spacing. With ``spread`` false, every refinable patch is refined, also beside one
+    that is not (its edge there stays whole): a surface :func:`improve` tries as well. Returns points (``P`` then the new ones), faces (same orientation as the
     facet each lies in) and their cell pairs."""
     if len(faces) == 0:
         return P, faces, pairs
@@ -911,6 +917,8 @@ def _refine_side_facets(P: NDArray[np.float64], faces: NDArray[np.int64], pairs:
     while True:  # a patch beside one that is not refined is not refined either
         edge_ok = np.ones(len(uk), bool)
         np.logical_and.at(edge_ok, inv, good[blab])
+        if not spread:
+            break
         new_good = good.copy()
         np.logical_and.at(new_good, blab, edge_ok[inv])
         if (new_good == good).all():
@@ -1859,9 +1867,12 @@ def improve(
         return cand if ok else None
 
     candidates: list[tuple[TetMesh, dict[str, Any]]] = []
-    P = F = pairs = None
+    P = F = pairs = alt = None
     try:
         P, F, pairs, ncell, cell = _refined_facets(mesh, planes, size, plane_factor)
+        alt = _refined_facets(mesh, planes, size, plane_factor, spread=False)[:3]
+        if len(alt[1]) == len(F) and np.array_equal(alt[1], F):
+            alt = None
         seeds, seed_region = _cell_seeds(mesh, cell, ncell)
     except (MeshingError, RuntimeError, ValueError) as err:
         steps.append({"name": "planes", "accepted": False, "reason": str(err)[:300], "time_s": 0.0})
@@ -1893,16 +1904,22 @@ def improve(
             hmin = np.full(ncell, np.inf)
             np.minimum.at(hmin, cell, hc)
             maxvol = np.where(np.isfinite(hmin), hmin ** 3 / (6 * np.sqrt(2)), 0.0)
-        notes: list[str] = []
         which = "gmsh" if mesher == "auto" else mesher
         cell_volume = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
-        m2 = attempt(which, lambda: _compact(*_mesh_cells(
-            P, F, pairs, ncell, seeds, seed_region, cell_volume, size, maxvol, mesher,
-            radius_edge, min_dihedral, notes, workers), mesh.region_names))
-        if notes:
-            steps[-1]["fallbacks"] = notes
-        if m2 is not None:
-            polish(m2, which)
+        # The surface of step 1, and where it differs the one with every well-cornered
+        # side patch refined (also beside needles): neither is better everywhere (y_split
+        # min / 1% 15.2/24.2 and 18.0/25.9 deg; offset circles 16.2/20.1 and 14.8/20.1).
+        for name, (PP, FF, pp) in ((which, (P, F, pairs)), (which + "/patches", alt)):
+            notes: list[str] = []
+            m2 = attempt(name, lambda PP=PP, FF=FF, pp=pp, notes=notes: _compact(*_mesh_cells(
+                PP, FF, pp, ncell, seeds, seed_region, cell_volume, size, maxvol, mesher,
+                radius_edge, min_dihedral, notes, workers), mesh.region_names))
+            if notes:
+                steps[-1]["fallbacks"] = notes
+            if m2 is not None:
+                polish(m2, name)
+            if alt is None:
+                break
     if max_steps > 0 and not candidates:
         fixed, planar = _movable(mesh, mesh, planes)
         sm = attempt("smooth", lambda: smooth_interior(mesh, fixed, sweeps=max_steps, planar=planar))
@@ -1913,10 +1930,10 @@ def improve(
     # the input and its worst tet is no worse than the input's.
     current = mesh
     best_entry = None
-    eligible = [(score(e), i) for i, (_, e) in enumerate(candidates)
+    eligible = [(score(e), e["min_dihedral"], i) for i, (_, e) in enumerate(candidates)
                 if e["min_dihedral"] >= in_stats["min_dihedral"] - 1e-9
                 and score(e) > score(in_stats) + 1e-12]
-    for _, i in sorted(eligible, reverse=True):
+    for _, _, i in sorted(eligible, reverse=True):
         cand, entry = candidates[i]
         ok, why, _ = check(cand)
         if ok:
