@@ -157,8 +157,10 @@ def test_improve_with_flips_passes_verify(build):
     stack = build()
     mesh = reconstruct(stack).mesh
     out, rep = improve(mesh, stack)
-    # Flips and smoothing from the best candidate beat every other one here.
-    assert [s["name"] for s in rep.steps if s["accepted"]] == ["gmsh+flip"]
+    # Flips and smoothing from the best candidate beat every other one here (on either
+    # surface improve meshes: "gmsh" or "gmsh/patches").
+    accepted = [s["name"] for s in rep.steps if s["accepted"]]
+    assert len(accepted) == 1 and accepted[0] in ("gmsh+flip", "gmsh/patches+flip"), accepted
     others = [s for s in rep.steps if s.get("min_dihedral") is not None and not s["accepted"]]
     assert _stats(out)[0] >= max(s["min_dihedral"] for s in others) - 1e-9
     assert rep.verification["passed"] and rep.geometry["kept"]
