@@ -667,7 +667,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
     repair: elsewhere every piece is fixed. ``vcls`` is the (R, n) vertex class table of
     the slab's vertices."""
     contour = vcls == CONTOUR
-    band = np.flatnonzero(contour.any(0)[v].any(1))
+    contour_any = contour.any(0)
+    band = np.flatnonzero(contour_any[v].any(1))
     out = {"rings_broken": 0, "rings_fixed": 0, "rings_left": 0, "pinched_vertices": 0,
            "vertices_fixed": 0, "vertices_left": 0, "region_rings_fixed": 0,
            "region_rings_left": 0, "region_vertices_fixed": 0, "region_vertices_left": 0}
@@ -680,8 +681,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
     fans_l = Rings(kb, vb, ob, LOWER_EDGES)
     fans_u = Rings(kb, vb, ob, UPPER_EDGES)
     faces = Faces(vb)   # shared by the vertex stars and mid faces
-    stars_l = VertexStars(kb, vb, False, contour.any(0), faces)
-    stars_u = VertexStars(kb, vb, True, contour.any(0), faces)
+    stars_l = VertexStars(kb, vb, False, contour_any, faces)
+    stars_u = VertexStars(kb, vb, True, contour_any, faces)
 
     def anchors(r, both):  # noqa: ANN001, ANN202
         a, b = r.edge_keys // r.n, r.edge_keys % r.n
@@ -697,6 +698,7 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
     own2 = np.concatenate([c1b, c2b], axis=1)
     blk2 = np.concatenate([bb, bb], axis=1)
     an_fl, an_fu = anchors(fans_l, "ab"), anchors(fans_u, "ab")
+    an_rl_any, an_ru_any = an_rl.any(0), an_ru.any(0)
     for rnd in range(rounds):
         before = (lo.copy(), up.copy())
         stats = [repair_rings(fans_l, lo, c1b, bb, an_fl, partner=(up, c2b)),
@@ -713,8 +715,8 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
         both = np.r_[lo, up]
         mstats = repair_mid_faces(mids, both, own2, blk2)
         lo[:], up[:] = both[:len(lo)], both[len(lo):]
-        rstats = [repair_region_rings(rings, lo, c1b, bb, an_rl.any(0)),
-                  repair_region_rings(rings, up, c2b, bb, an_ru.any(0))]
+        rstats = [repair_region_rings(rings, lo, c1b, bb, an_rl_any),
+                  repair_region_rings(rings, up, c2b, bb, an_ru_any)]
         out["region_rings_fixed"] += sum(s_["fixed"] for s_ in rstats) + mstats["fixed"]
         out["region_rings_left"] = sum(s_["left"] for s_ in rstats) + mstats["left"]
         out["region_vertices_fixed"] += sum(s_["fixed"] for s_ in vr)
