@@ -987,8 +987,14 @@ def _refine_side_facets(P: NDArray[np.float64], faces: NDArray[np.int64], pairs:
         hmax = float(np.max(h[faces[fs]]))
         v, t, _ = _refine_plane(xy, None, loc[seg], lambda c2, hm=hmax: np.full(len(c2), area_of * hm * hm),
                                 min_angle)
-        cc = v[t].mean(axis=1)
-        t = t[np.asarray(_finder(xy, loc[faces[fs]])(cc[:, 0], cc[:, 1]), np.int64) >= 0]
+        # Triangle fills the patch's outline; only a patch with a hole (an island of other
+        # facets inside) has triangles to drop: their area tells.
+        lf = loc[faces[fs]]
+        tri_area = lambda x, tt: 0.5 * np.abs(_cross2(x[tt[:, 1]] - x[tt[:, 0]],  # noqa: E731
+                                                      x[tt[:, 2]] - x[tt[:, 0]])).sum()
+        if abs(tri_area(v, t) - tri_area(xy, lf)) > 1e-9 * tri_area(xy, lf):
+            cc = v[t].mean(axis=1)
+            t = t[np.asarray(_finder(xy, lf)(cc[:, 0], cc[:, 1]), np.int64) >= 0]
         gid = np.r_[used, n_new + np.arange(len(v) - len(used))]
         if len(v) > len(used):
             new_pts.append(a + v[len(used):, :1] * e1 + v[len(used):, 1:] * e2)
