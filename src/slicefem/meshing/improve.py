@@ -885,16 +885,18 @@ def _refine_side_facets(P: NDArray[np.float64], faces: NDArray[np.int64], pairs:
     corner of a patch is at least :data:`_PATCH_MIN_CORNER`, and so for every patch
     beside it through a slanted edge, in turn, its slanted edges get points
     (:func:`_edge_params`: a rule of the edge alone, so the patches on both sides of an
-    edge get the same ones) and the patch is re-triangulated in its plane (Triangle, every old vertex and the edges'
-    points kept, ``-YY``: new points inside only): the needles become triangles of about
-    the contour spacing. The in-plane edges (contours, interfaces) carry only the points
+    edge get the same ones) and the patch is re-triangulated in its plane (Triangle,
+    every old vertex and the edges' points kept, ``-YY``: new points inside only): the
+    needles become triangles of about the contour spacing. The in-plane edges (contours, interfaces) carry only the points
     the plane refinement put there (``split``). The other facets are fanned at those
     (:func:`_fan_split`) and otherwise kept.
 
     ``size`` (with ``regions``, the regions on both sides of each facet) caps the
     spacing. With ``spread`` false, every refinable patch is refined, also beside one
-    that is not (its edge there stays whole): a surface :func:`improve` tries as well. Returns points (``P`` then the new ones), faces (same orientation as the
-    facet each lies in) and their cell pairs."""
+    that is not (its edge there stays whole): a surface :func:`improve` tries as well.
+
+    Returns points (``P`` then the new ones), faces (same orientation as the facet each
+    lies in) and their cell pairs."""
     if len(faces) == 0:
         return P, faces, pairs
     n0 = len(P)
