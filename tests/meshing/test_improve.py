@@ -316,6 +316,28 @@ def test_cell_budget_is_counted_in_the_childs_cpu_time(monkeypatch):
     assert kept_geometry(mesh, out, stack.z)["kept"]
 
 
+def test_distance_to_faces_is_exact_beside_long_needles():
+    # A needle 1 long and 1e-3 wide, and 50 small triangles 0.01 above its far end: the
+    # small ones' centroids are the nearest to a point on that end, the needle's is not.
+    rng = np.random.default_rng(3)
+    pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1e-3, 0.0]]
+    faces = [[0, 1, 2]]
+    for i in range(50):
+        c = np.array([0.95 + 0.001 * i, 0.0005, 0.01])
+        faces.append([len(pts), len(pts) + 1, len(pts) + 2])
+        pts += [c, c + [1e-3, 0, 0], c + [0, 1e-3, 0]]
+    pts = np.asarray(pts)
+    faces = np.asarray(faces)
+    on_needle = np.c_[rng.uniform(0.9, 0.999, 20), np.zeros(20), np.zeros(20)]
+    on_needle[:, 1] = rng.uniform(0, 1, 20) * 1e-3 * on_needle[:, 0]  # inside the triangle
+    q = np.r_[on_needle, rng.uniform(-0.5, 1.5, (200, 3))]
+    got = imp._dist_to_faces(q, pts, faces)
+    brute = np.sqrt(np.min([imp._tri_point_dist2(q, np.repeat(pts[f][None], len(q), axis=0))
+                            for f in faces], axis=0))
+    np.testing.assert_allclose(got, brute, rtol=0, atol=1e-15)
+    assert got[:20].max() <= 1e-9  # on the needle (rounding of its thin shape)
+
+
 def test_kept_geometry_detects_a_moved_interface_point():
     mesh, stack = extruded()
     f, t0, t1 = constraint_faces(mesh, stack.z)

@@ -303,7 +303,15 @@ def _tri_point_dist2(p: NDArray[np.float64], tri: NDArray[np.float64]) -> NDArra
 
 def _dist_to_faces(q: NDArray[np.float64], points: NDArray[np.float64], faces: NDArray[np.int64],
                    k: int = 24) -> NDArray[np.float64]:
-    """Distance of query points to a triangle set (nearest ``k`` triangles by centroid)."""
+    """Distance of query points to a triangle set.
+
+    First over the triangles of the ``k`` nearest centroids; then, for a point where a
+    triangle further away could still be nearer (its distance is more than the ``k``-th
+    centroid distance less the largest triangle radius, and more than rounding), over
+    every triangle whose centroid is within that distance plus the largest radius. Long
+    needle triangles (contours sampled far finer than the slices) have their centroids
+    far from most of their points: the ``k`` nearest alone gave points lying on such a
+    face a distance of the contour spacing (hollow tooth: 573 of 14,451 points)."""
     from scipy.spatial import cKDTree
 
     if len(q) == 0:
@@ -312,11 +320,24 @@ def _dist_to_faces(q: NDArray[np.float64], points: NDArray[np.float64], faces: N
     cen = tri.mean(axis=1)
     tree = cKDTree(cen)
     k = min(k, len(faces))
-    _, idx = tree.query(q, k=k)
+    dk, idx = tree.query(q, k=k)
     idx = idx.reshape(len(q), k)
     best = np.full(len(q), np.inf)
     for j in range(k):
         best = np.minimum(best, _tri_point_dist2(q, tri[idx[:, j]]))
+    d = np.sqrt(best)
+    r_max = float(np.linalg.norm(tri - cen[:, None], axis=2).max())
+    eps = 1e-14 * max(float(np.ptp(points, axis=0).max()), 1e-300)
+    again = np.flatnonzero((d > eps) & (d > np.reshape(dk, (len(q), k))[:, -1] - r_max))
+    for chunk in np.array_split(again, max(1, len(again) // 256)):
+        if len(chunk) == 0:
+            continue
+        near = tree.query_ball_point(q[chunk], d[chunk] + r_max)
+        cnt = np.array([len(x) for x in near])
+        who = np.repeat(chunk, cnt)
+        cand = np.concatenate([np.asarray(x, np.int64) for x in near])
+        d2 = _tri_point_dist2(q[who], tri[cand])
+        np.minimum.at(best, who, d2)
     return np.sqrt(best)
 
 
