@@ -630,11 +630,14 @@ def _finder(xy: NDArray[np.float64], tri: NDArray[np.int64]):
 
 def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField | None,
                     plane_factor: float, min_angle: float = 28.0, replane: bool = True,
-                    spread: bool = True):
+                    unspread: bool = False):
     """Step 1: the kept facets with the slice planes re-triangulated, and the side
-    patches refined (``spread``: see :func:`_refine_side_facets`).
+    patches refined (see :func:`_refine_side_facets`).
 
-    Returns points (old + new), facet faces, and per face the cells on both sides.
+    Returns points (old + new), facet faces, per face the cells on both sides, the number
+    of cells and the cell of each tet; with ``unspread``, also ``(points, faces, cells)``
+    of the surface with the side patches refined without ``spread``, from the same plane
+    refinement.
     """
     uf = _unique_faces(mesh.tets)
     r0 = mesh.region[uf.t0]
@@ -740,11 +743,17 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         points.append(np.c_[new_xy, np.full(len(new_xy), z0)])
         out_faces.append(gid[t])
         out_pairs.append(fp[where])
-    P, out_faces[0], out_pairs[0] = _refine_side_facets(
-        np.concatenate(points), of, pair[other], split, ek, planes, _tol(mesh), min_angle,
-        size, np.c_[r0[other], r1[other]], spread)
-    F = np.concatenate(out_faces).astype(np.int64)
-    pairs = np.concatenate(out_pairs)
+    base = np.concatenate(points)
+
+    def surface(spread: bool):  # noqa: ANN202
+        P, f0, p0 = _refine_side_facets(base, of, pair[other], split, ek, planes, _tol(mesh),
+                                        min_angle, size, np.c_[r0[other], r1[other]], spread)
+        return (P, np.concatenate([f0, *out_faces[1:]]).astype(np.int64),
+                np.concatenate([p0, *out_pairs[1:]]))
+
+    P, F, pairs = surface(True)
+    if unspread:
+        return P, F, pairs, ncell, cell, surface(False)
     return P, F, pairs, ncell, cell
 
 
@@ -1898,8 +1907,8 @@ def improve(
     candidates: list[tuple[TetMesh, dict[str, Any]]] = []
     P = F = pairs = alt = None
     try:
-        P, F, pairs, ncell, cell = _refined_facets(mesh, planes, size, plane_factor)
-        alt = _refined_facets(mesh, planes, size, plane_factor, spread=False)[:3]
+        P, F, pairs, ncell, cell, alt = _refined_facets(mesh, planes, size, plane_factor,
+                                                        unspread=True)
         if len(alt[1]) == len(F) and np.array_equal(alt[1], F):
             alt = None
         seeds, seed_region = _cell_seeds(mesh, cell, ncell)
