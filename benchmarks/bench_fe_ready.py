@@ -70,7 +70,7 @@ def build_stacks(quick: bool, names: list[str] | None):
     out.append(("cylinder phantom", cyl.stack(), cyl, None, 0.2, ()))
     for case in (["annulus", "y_split"] if quick else ["annulus", "y_split", "cone", "cavity",
                                                         "two_to_two", "pixel_mask"]):
-        out.append((f"case {case}", CASES[case].build(), None, None, 0.02, ()))
+        out.append((f"case {case}", CASES[case].stack(), None, None, 0.02, ()))
     if names:
         out = [o for o in out if any(n in o[0] for n in names)]
     return out
@@ -569,8 +569,10 @@ def suite_stacks(names=None):
     from slicefem import phantoms
     from slicefem.cases import CASES
 
-    out = [(f"case {k}", c.build) for k, c in CASES.items()]
-    out += [(f"phantom {k}", phantoms.get(k).stack) for k in phantoms.NAMES]
+    # Case.stack applies the case's parameters (tooth_coarse: 12 points per contour); the
+    # tooth phantom's default stack is the case "tooth" already
+    out = [(f"case {k}", c.stack) for k, c in CASES.items()]
+    out += [(f"phantom {k}", phantoms.get(k).stack) for k in phantoms.NAMES if k != "tooth"]
     if names:
         out = [o for o in out if any(n in o[0] for n in names)]
     return out

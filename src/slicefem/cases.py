@@ -46,7 +46,7 @@ Examples
 --------
 >>> from slicefem.cases import CASES
 >>> case = CASES["y_split"]
->>> stack = case.build()
+>>> stack = case.stack()
 >>> stack.n_slices, case.expected_components, case.expected_genus
 (4, 1, 0)
 """
