@@ -2,7 +2,9 @@
 
 * :func:`cgal_slab_delaunay` — the lower bound: the bare CGAL 3D Delaunay of the input
   contour points, slab by slab (two slices at a time), with the tets extracted to numpy
-  arrays. No Steiner points, no classification, no cutting.
+  arrays. No Steiner points, no classification, no cutting. Given the reconstruction's
+  slice point sets instead, the same on the points it triangulates (Steiner points
+  included): the Delaunay it cannot avoid once its points are chosen.
 * :func:`rasterised_pipeline` — what a user does today without slicefem: rasterise the
   contours into a voxel mask (one voxel layer per slice), marching cubes
   (scikit-image), then TetGen on the extracted surface. One material (the union of all
@@ -41,15 +43,26 @@ def cgal_delaunay_tets(points: NDArray[np.float64]) -> tuple[NDArray[np.int64], 
     return tets, t1 - t0, time.perf_counter() - t1
 
 
-def cgal_slab_delaunay(stack: ContourStack) -> dict[str, Any]:
+def cgal_slab_delaunay(stack: ContourStack, slice_xy: list[NDArray[np.float64]] | None = None
+                       ) -> dict[str, Any]:
     """The bare CGAL Delaunay of each slab's contour points, tets as arrays.
+
+    Parameters
+    ----------
+    stack : ContourStack
+    slice_xy : list of (n_k, 2) arrays, optional
+        Other points per slice instead of the contour points (the benchmark passes the
+        reconstruction's own slice point sets, Steiner points included: the Delaunay the
+        reconstruction cannot avoid once it has chosen its points).
 
     Returns
     -------
     dict
         ``insert``, ``extract``, ``total`` (s), ``n_tets`` (sum over slabs), ``n_points``.
     """
-    pts = [np.c_[np.concatenate(s.loops), np.full(s.n_points, s.z)] for s in stack.slices]
+    if slice_xy is None:
+        slice_xy = [np.concatenate(s.loops) for s in stack.slices]
+    pts = [np.c_[xy, np.full(len(xy), s.z)] for xy, s in zip(slice_xy, stack.slices)]
     t_ins = t_ext = 0.0
     n_tets = 0
     t0 = time.perf_counter()
@@ -59,7 +72,7 @@ def cgal_slab_delaunay(stack: ContourStack) -> dict[str, Any]:
         t_ext += b
         n_tets += len(tets)
     return {"insert": t_ins, "extract": t_ext, "total": time.perf_counter() - t0,
-            "n_tets": n_tets, "n_points": stack.n_points}
+            "n_tets": n_tets, "n_points": sum(len(p) for p in pts)}
 
 
 def _orient(points: NDArray[np.float64], tets: NDArray[np.int64]) -> NDArray[np.int64]:

@@ -102,6 +102,7 @@ def worker(spec: dict) -> dict:
     """One measurement (runs in a fresh process)."""
     from baselines import cgal_slab_delaunay, rasterised_pipeline
 
+    from slicefem.meshing._slice import slice_point_sets
     from slicefem.meshing.reconstruct import reconstruct
     from slicefem.meshing.verify import verify
 
@@ -119,13 +120,19 @@ def worker(spec: dict) -> dict:
     out: dict = {"spec": spec, "contour_points": stack.n_points, "slices": stack.n_slices,
                  "labels": list(stack.labels), "warm_up_s": warm_up_s}
     repeat = int(spec.get("repeat", 1))
-    best_base, best_rec = None, None
+    # the reconstruction's own slice point sets (Steiner points included, before any
+    # conformity round): the second lower bound is the bare CGAL Delaunay of these
+    own_xy = [p.xy for p in slice_point_sets(stack)]
+    best_base, best_own, best_rec = None, None, None
     for _ in range(repeat):
         c0 = time.process_time()
         base = cgal_slab_delaunay(stack)
         base["cpu"] = time.process_time() - c0
         if best_base is None or base["total"] < best_base["total"]:
             best_base = base
+        own = cgal_slab_delaunay(stack, own_xy)
+        if best_own is None or own["total"] < best_own["total"]:
+            best_own = own
         try:
             c0 = _cpu()
             rec = reconstruct(stack, verify=False, workers=int(spec.get("workers", 0)))
@@ -138,6 +145,7 @@ def worker(spec: dict) -> dict:
         if best_rec is None or rec.report["times"]["total"] < best_rec.report["times"]["total"]:
             best_rec = rec
     out["baseline"] = best_base
+    out["own_points_baseline"] = best_own
     times = dict(best_rec.report["times"])
     times.pop("verify", None)
     out["times"] = times
@@ -325,6 +333,24 @@ def table_stages(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_points(rows: list[dict]) -> str:
+    """Where the time goes beyond the bare Delaunay of the contour points: the slab
+    Delaunay of the reconstruction's own points (contour and Steiner points) is a lower
+    bound once those points are chosen."""
+    lines = ["| input | contour pts | slice pts (ours) | × | bare CGAL s: contour pts / our pts | "
+             "tets: bare / ours | total s | ratio to bare CGAL of: contour pts / **our pts** |",
+             "|" + "---|" * 8]
+    for r in rows:
+        if "error" in r or "own_points_baseline" not in r:
+            continue
+        b, o, t = r["baseline"], r["own_points_baseline"], r["times"]["total"]
+        lines.append(f"| {_name(r)} | {b['n_points']} | {o['n_points']} | "
+                     f"{_f(o['n_points'] / b['n_points'], '.1f')} | {_f(b['total'])} / "
+                     f"{_f(o['total'])} | {b['n_tets']} / {r['tets']} | {_f(t)} | "
+                     f"{_f(t / b['total'])} / **{_f(t / o['total'])}** |")
+    return "\n".join(lines)
+
+
 def _verified(r: dict) -> str:
     """verify()'s verdict on a row: yes, the failing properties, or why it did not run."""
     if "verify_error" in r:
@@ -488,6 +514,15 @@ def main(argv: list[str] | None = None) -> int:
           "## 1. Stage times against the bare CGAL Delaunay", "", "### Phantoms", "",
           table_stages(results["phantoms"]), "", "### Input size (tooth phantom, more points "
           "per contour)", "", table_stages(results["sizes"]), "",
+          "### The points we triangulate", "",
+          "The reconstruction triangulates more than the contour points: the Steiner points "
+          "of its slice point sets (interior grids at about the slab thickness, graded, a "
+          "fine band just outside the regions, the exterior frame, the neighbours' void "
+          "points; spec Step 1b) and, after the Delaunay, it cuts every kept tet at mid-slab "
+          "(spec §4.1), so it outputs many more tets. The second lower bound is the bare CGAL "
+          "Delaunay of its own slice point sets (before any conformity round), timed the same "
+          "way in the same process.", "",
+          table_points(results["phantoms"] + results["sizes"] + results["slices"]), "",
           "## 2. Scaling", "", "### Points per contour (cone phantom: similar convex contours)",
           "", per_contour, "", "### Number of slices (tooth phantom)", "", per_slices, "",
           "## 3. Side by side: rasterise → marching cubes → TetGen", "",
