@@ -147,6 +147,40 @@ def test_wedge_bound_is_the_taper_angle():
     assert rep.bound["min_wedge"] == pytest.approx(b["min_wedge"], rel=1e-6)
 
 
+@pytest.mark.parametrize("h", [0.3, 0.01, 0.001])
+def test_facet_bound_keeps_the_apex_within_reach(h):
+    """An equilateral facet (side 1) whose apex can rise at most ``h``: the best apex is
+    over the centroid at ``h``, its smallest dihedral angle the base's, atan(h / inradius);
+    with no limit the regular tet's. (Without the limit, thin slabs got a bound of 5.6 deg
+    where no tet in the slab reaches 1.)"""
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]], float)
+    _, free = imp._facet_bound(tri)
+    _, dih = imp._facet_bound(tri, np.array([h]))
+    want = np.degrees(np.arctan(h / (1 / (2 * np.sqrt(3)))))
+    assert dih[0] == pytest.approx(want, rel=1e-6)
+    assert free[0] == pytest.approx(np.degrees(np.arccos(1 / 3)), abs=0.5)
+
+
+def test_bound_on_a_thin_slab_is_what_the_slab_allows():
+    """Slices 0.002 apart under in-plane edges of about 0.07: every slice facet's apex stays
+    in the slab (its reach is the slab's thickness), so no tet there can beat
+    atan(0.002 / the largest inradius of a slice facet); the bound says no more."""
+    mesh, stack = extruded(z=(0.0, 0.002), scale=(1.0, 1.0), n_outer=96, n_inner=48)
+    f, t0, _ = constraint_faces(mesh, stack.z)
+    tri = mesh.points[f]
+    flat = np.ptp(tri[:, :, 2], axis=1) == 0
+    reach = imp._cell_reach(mesh, stack.z, tri, t0)
+    assert np.allclose(reach[flat], 0.002, rtol=1e-9, atol=0)
+    a, b, c = (np.linalg.norm(tri[flat, i] - tri[flat, j], axis=1) for i, j in ((1, 2), (2, 0), (0, 1)))
+    s = (a + b + c) / 2
+    r_in = np.sqrt((s - a) * (s - b) * (s - c) / s)
+    b = geometric_bound(mesh, stack.z)
+    assert b["min_dihedral"] <= np.degrees(np.arctan(0.002 / r_in.max())) + 1e-9
+    # ...and improve() stays within it.
+    out, _ = improve(mesh, stack)
+    assert tet_quality(out)["min_dihedral"].min() <= b["min_dihedral"] + 1e-9
+
+
 def test_cap_planes_inside_a_slab_are_kept_and_refined_like_slices():
     """A label that ends between two slices is closed by a flat cap inside the slab; its
     plane is one of the kept planes, and re-triangulating it (not only the slices) is

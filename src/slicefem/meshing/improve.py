@@ -467,12 +467,12 @@ def geometric_bound(mesh: TetMesh, planes: NDArray[np.float64] | None = None) ->
         edges below 10 and 25 degrees (:func:`_wedge_angles`).
     """
     planes = slice_planes(mesh) if planes is None else np.asarray(planes, float)
-    f, _, _ = constraint_faces(mesh, planes)
+    f, t0, _ = constraint_faces(mesh, planes)
     tri = mesh.points[f]
     if len(tri) == 0:
         return {"radius_ratio": 1.0, "min_dihedral": 70.53, "p1_radius_ratio": 1.0,
                 "p1_min_dihedral": 70.53}
-    best_rr, best_dih = _facet_bound(tri)
+    best_rr, best_dih = _facet_bound(tri, _cell_reach(mesh, planes, tri, t0))
     wedge = _wedge_angles(mesh, planes)
     return {"radius_ratio": float(best_rr.min()), "min_dihedral": float(best_dih.min()),
             "p1_radius_ratio": float(np.percentile(best_rr, 1)),
@@ -482,7 +482,33 @@ def geometric_bound(mesh: TetMesh, planes: NDArray[np.float64] | None = None) ->
             "n_wedges": int(len(wedge))}
 
 
-def _facet_bound(tri: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _cell_reach(mesh: TetMesh, planes: NDArray[np.float64], tri: NDArray[np.float64],
+                t0: NDArray[np.int64]) -> NDArray[np.float64]:
+    """How far from each kept facet ``tri`` (outward of tet ``t0``) the apex of a tet on
+    it can lie: the tet is inside the facet's cell, so within the cell's bounding box.
+    Thin slabs (slices 0.002 apart under in-plane edges of 0.1) limit the apex to the
+    slab: without this the bound let it rise as high as the triangle is wide (5.6 deg
+    where no tet in the slab can reach 1)."""
+    uf = _unique_faces(mesh.tets)
+    r0 = mesh.region[uf.t0]
+    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
+    keep = (uf.t1 < 0) | (r0 != r1) | (_plane_index(mesh.points, uf.faces, planes, _tol(mesh)) >= 0)
+    ncell, cell = _cells(mesh, uf, keep)
+    p = mesh.points[mesh.tets]
+    lo = np.full((ncell, 3), np.inf)
+    hi = np.full((ncell, 3), -np.inf)
+    np.minimum.at(lo, cell, p.min(axis=1))
+    np.maximum.at(hi, cell, p.max(axis=1))
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    un = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+    c = cell[t0]
+    # the box corner furthest on the inner side (-n) of the facet's plane
+    low = np.minimum(lo[c] * un, hi[c] * un).sum(axis=1)
+    return np.maximum(np.einsum("ij,ij->i", tri[:, 0], un) - low, 0.0)
+
+
+def _facet_bound(tri: NDArray[np.float64], reach: NDArray[np.float64] | None = None
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per triangle ``(n, 3, 3)``: the best radius ratio and min dihedral angle (degrees)
     found over apex positions of a tet on it.
 
@@ -490,7 +516,9 @@ def _facet_bound(tri: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray
     triangle), and near each edge (what suits a needle: the tet of its short edge, an
     apex close to that edge and the far vertex has a well-shaped cross-section, so large
     dihedral angles, though its radius ratio stays poor). A search, so the true best is
-    at least this.
+    at least this. ``reach`` (per triangle): the largest height an apex can have (its
+    cell's extent, :func:`_cell_reach`); every height tried is cut to it, and the apexes
+    above the circumcentre and the centroid are tried at it too.
     """
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     n = np.cross(b - a, c - a)
@@ -507,15 +535,20 @@ def _facet_bound(tri: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray
     tets = np.arange(len(tri) * 4).reshape(-1, 4)
     pts[0::4], pts[1::4], pts[2::4] = a, c, b
 
-    def trial(apex: NDArray[np.float64]) -> None:
-        pts[3::4] = apex  # on the side of -n: positive with the order (a, c, b)
+    top = np.full(len(tri), np.inf) if reach is None else np.asarray(reach, float)
+
+    def trial(base: NDArray[np.float64], height: NDArray[np.float64]) -> None:
+        # on the side of -n: positive with the order (a, c, b)
+        pts[3::4] = base - un * np.minimum(height, top)[:, None]
         q = tet_quality_arrays(pts, tets)
         np.maximum(best_rr, q["radius_ratio"], out=best_rr)
         np.maximum(best_dih, q["min_dihedral"], out=best_dih)
 
     for base in (cc, tri.mean(axis=1)):
         for hf in (0.2, 0.35, 0.5, 0.7, 0.82, 1.0, 1.3, 1.7):
-            trial(base - un * (hf * emean)[:, None])
+            trial(base, hf * emean)
+        if reach is not None:
+            trial(base, top)
     for j in range(3):
         u, v, w = tri[:, j], tri[:, (j + 1) % 3], tri[:, (j + 2) % 3]
         e = v - u
@@ -525,7 +558,7 @@ def _facet_bound(tri: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray
         mid = 0.5 * (u + v)
         for al in (0.0, 0.3, 0.6):
             for be in (0.5, np.sqrt(3) / 2, 1.2):  # sqrt(3)/2: an equilateral cross-section
-                trial(mid + (al * le)[:, None] * d - un * (be * le)[:, None])
+                trial(mid + (al * le)[:, None] * d, be * le)
     return best_rr, best_dih
 
 
