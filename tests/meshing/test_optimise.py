@@ -166,3 +166,58 @@ def test_improve_with_flips_passes_verify(build):
     assert rep.verification["passed"] and rep.geometry["kept"]
     assert verify(out, stack).passed
     assert (out.volumes > 0).all()
+
+
+def _stars(m, vs):
+    """Worst dihedral angle and shortfall below 30 deg (sum of squares) of each vertex's star."""
+    d = min_dihedral_arrays(m.points, m.tets)[0]
+    worst = np.full(m.n_points, np.inf)
+    pen = np.zeros(m.n_points)
+    np.minimum.at(worst, m.tets.ravel(), np.repeat(d, 4))
+    np.add.at(pen, m.tets.ravel(), np.repeat(np.maximum(30.0 - d, 0.0) ** 2, 4))
+    return worst[vs], pen[vs]
+
+
+def test_tail_placing_lifts_the_tail_and_never_lowers_a_moved_star(hand):
+    # optimise_worst with a target, one round: the moved vertices share no tet, and each
+    # one's star keeps its worst angle (or better) with its shortfall below the target
+    # not larger, smaller for some; only free points move (plane points in their plane).
+    mesh, stack, planes = hand
+    fixed, planar = imp._movable(mesh, mesh, planes)
+    one = imp.optimise_worst(mesh, fixed, planar=planar, rounds=1, below=30.0, target=30.0)
+    moved = np.flatnonzero((one.points != mesh.points).any(axis=1))
+    assert len(moved) > 0 and not fixed[moved].any()
+    assert (np.isin(mesh.tets, moved).sum(axis=1) <= 1).all()
+    w0, p0 = _stars(mesh, moved)
+    w1, p1 = _stars(one, moved)
+    assert (w1 >= w0 - 1e-9).all() and (p1 <= p0 * (1 + 1e-12)).all() and (p1 < p0).any()
+    # Rounds: the worst angle not lower, the total shortfall smaller, the geometry kept.
+    out = imp.optimise_worst(mesh, fixed, planar=planar, rounds=4, below=30.0, target=30.0)
+    np.testing.assert_array_equal(out.points[fixed], mesh.points[fixed])
+    np.testing.assert_array_equal(out.points[planar, 2], mesh.points[planar, 2])
+    assert (out.volumes > 0).all()
+    assert out.volumes.sum() == pytest.approx(mesh.volumes.sum(), rel=1e-12)
+    d0 = min_dihedral_arrays(mesh.points, mesh.tets)[0]
+    d1 = min_dihedral_arrays(out.points, out.tets)[0]
+    assert d1.min() >= d0.min() - 1e-9
+    assert (np.maximum(30 - d1, 0) ** 2).sum() < (np.maximum(30 - d0, 0) ** 2).sum()
+    assert kept_geometry(mesh, out, planes)["kept"]
+    assert verify(out, stack).passed
+
+
+def test_optimise_tail_step_lifts_the_1st_percentile_and_keeps_the_worst_angle(hand):
+    # The tail step after the rounds: never a lower worst angle than the rounds alone,
+    # a higher 1st percentile here, the geometry kept.
+    mesh, stack, planes = hand
+    fixed, planar = imp._movable(mesh, mesh, planes)
+    kept = constraint_faces(mesh, planes)[0]
+    rounds_only = optimise(mesh, kept, fixed, planar=planar, tail=0.0)
+    out = optimise(mesh, kept, fixed, planar=planar)
+    s0, s1 = _stats(rounds_only), _stats(out)
+    assert s1[0] >= s0[0] - 1e-9 and s1[1] > s0[1]
+    np.testing.assert_array_equal(out.points[fixed], mesh.points[fixed])
+    np.testing.assert_array_equal(out.points[planar, 2], mesh.points[planar, 2])
+    assert _face_set(out, planes) == _face_set(mesh, planes)
+    assert (out.volumes > 0).all()
+    assert kept_geometry(mesh, out, planes)["kept"]
+    assert verify(out, stack).passed

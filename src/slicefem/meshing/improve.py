@@ -40,7 +40,9 @@ is given; run on the best candidates in turn, not on every one) is kept:
    worst dihedral angle, interior vertices smoothed (an independent set at a time, a
    move kept only where the star's worst angle and its shortfall below 30° do not get
    worse; :func:`smooth_interior`) and placed again, in rounds; points added inside
-   slice-plane facets slide in their plane.
+   slice-plane facets slide in their plane. Then the tail: the vertices of every tet
+   below 30 deg placed again, a move kept where the star's worst angle does not fall and
+   its shortfall below 30 deg shrinks, with flips between, while the 1st percentile rises.
 
 The boundary's own triangles limit what any tet touching them can reach: a needle
 boundary triangle (contours sampled much finer than the slice spacing) forces a poor tet.
@@ -1687,7 +1689,8 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
 
 
 def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[np.bool_] | None = None,
-                   rounds: int = 4, below: float = 15.0, n_dirs: int = 48, seed: int = 0) -> TetMesh:
+                   rounds: int = 4, below: float = 15.0, n_dirs: int = 48, seed: int = 0,
+                   target: float = 0.0) -> TetMesh:
     """Place the movable vertices of the poor tets where their star's worst dihedral angle
     is largest (a direct search: ``n_dirs`` directions at shrinking steps).
 
@@ -1697,10 +1700,21 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
     of the star stays positive. The vertices on kept facets stay (``fixed``) or slide in
     their plane (``planar``), as in :func:`smooth_interior`.
 
+    With ``target > 0`` the star's shortfall below ``target`` (sum of squared degrees) is
+    a second criterion, as in :func:`smooth_interior`: a move is kept where the worst
+    angle rises and the shortfall does not grow, or the worst angle is not lower and the
+    shortfall shrinks. This lifts the tail (the many tets between the worst one and the
+    target), where maximising the worst angle alone lowers the star's other tets towards
+    it (measured after :func:`slicefem.meshing._optimise.optimise`: ``below=30``
+    without the shortfall lowered the 1st percentile of y_split, merge and cone by 0.4-0.8
+    deg).
+
     Returns
     -------
     TetMesh
-        Same connectivity; only points with ``fixed == False`` moved.
+        Same connectivity; only points with ``fixed == False`` moved; the worst angle of
+        a moved vertex's star not lower (so neither the mesh's), with ``target`` its
+        shortfall not larger.
     """
     pts = mesh.points.copy()
     tets = mesh.tets
@@ -1722,6 +1736,9 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
             break
         worst_v = np.full(n, np.inf)
         np.minimum.at(worst_v, vv, np.repeat(d, 4))
+        pen_v = np.zeros(n)
+        if target > 0:
+            np.add.at(pen_v, vv, np.repeat(np.maximum(target - d, 0.0) ** 2, 4))
         taken = np.zeros(len(tets), bool)
         chosen = []
         for v in cand[np.argsort(worst_v[cand], kind="stable")]:
@@ -1737,7 +1754,7 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
         hsum = np.zeros(n)
         np.add.at(hsum, tv, el)
         hv = hsum[vs] / np.bincount(tv, minlength=n)[vs]
-        best, best_q = pts[vs].copy(), worst_v[vs].copy()
+        best, best_q, best_p = pts[vs].copy(), worst_v[vs].copy(), pen_v[vs].copy()
         for step in (0.3, 0.15, 0.07, 0.03, 0.01):
             base = best.copy()
             for dv in dirs:
@@ -1746,10 +1763,20 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
                 mv[:, 2] = np.where(planar[vs], pts[vs, 2], mv[:, 2])
                 trial[vs] = mv
                 dn, vn = min_dihedral_arrays(trial, T)
+                dn = np.where(vn > 0, dn, -1.0)
                 w = np.full(n, np.inf)
-                np.minimum.at(w, tv, np.where(vn > 0, dn, -1.0))
-                better = w[vs] > best_q + 1e-9
-                best[better], best_q[better] = mv[better], w[vs][better]
+                np.minimum.at(w, tv, dn)
+                wq = w[vs]
+                if target > 0:
+                    pn = np.zeros(n)
+                    np.add.at(pn, tv, np.maximum(target - dn, 0.0) ** 2)
+                    pq = pn[vs]
+                    better = (((wq > best_q + 1e-9) & (pq <= best_p))
+                              | ((wq >= best_q - 1e-9) & (pq < best_p * (1 - 1e-6))))
+                    best_p[better] = pq[better]
+                else:
+                    better = wq > best_q + 1e-9
+                best[better], best_q[better] = mv[better], wq[better]
         pts[vs] = best
     return TetMesh(pts, tets, mesh.region, mesh.region_names, mesh.point_data, mesh.cell_data)
 
@@ -1950,7 +1977,8 @@ def improve(
 
     def polish(m: TetMesh, name: str) -> None:
         """The poor tets' vertices placed (:func:`optimise_worst`), then flips and
-        smoothing in rounds; the mesher's output and the result are the candidates.
+        smoothing in rounds and the tail step; the mesher's output and the result are
+        the candidates.
 
         (The smoothing passes run before as candidates of their own, target 0 and 30 deg,
         gained nothing the rounds do not reach: y_split, two_to_two, merge min / 1%
