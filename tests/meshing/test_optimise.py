@@ -134,6 +134,10 @@ def test_optimise_rounds_move_only_free_points_and_never_lower_the_worst_angle(h
     assert d1.min() > d0.min()
     flipped, _ = flip(mesh, kept)
     assert d1.min() >= min_dihedral_arrays(flipped.points, flipped.tets)[0].min() - 1e-9
+    # The tail step after the rounds: the worst angle not lower than the rounds' alone,
+    # the 1st percentile higher here.
+    rounds_only = _stats(optimise(mesh, kept, fixed, planar=planar, tail=0.0))
+    assert d1.min() >= rounds_only[0] - 1e-9 and np.percentile(d1, 1) > rounds_only[1]
     assert np.array_equal(out.points[fixed], mesh.points[fixed])
     assert np.array_equal(out.points[planar, 2], mesh.points[planar, 2])
     assert _face_set(out, planes) == _face_set(mesh, planes)
@@ -204,20 +208,3 @@ def test_tail_placing_lifts_the_tail_and_never_lowers_a_moved_star(hand):
     assert kept_geometry(mesh, out, planes)["kept"]
     assert verify(out, stack).passed
 
-
-def test_optimise_tail_step_lifts_the_1st_percentile_and_keeps_the_worst_angle(hand):
-    # The tail step after the rounds: never a lower worst angle than the rounds alone,
-    # a higher 1st percentile here, the geometry kept.
-    mesh, stack, planes = hand
-    fixed, planar = imp._movable(mesh, mesh, planes)
-    kept = constraint_faces(mesh, planes)[0]
-    rounds_only = optimise(mesh, kept, fixed, planar=planar, tail=0.0)
-    out = optimise(mesh, kept, fixed, planar=planar)
-    s0, s1 = _stats(rounds_only), _stats(out)
-    assert s1[0] >= s0[0] - 1e-9 and s1[1] > s0[1]
-    np.testing.assert_array_equal(out.points[fixed], mesh.points[fixed])
-    np.testing.assert_array_equal(out.points[planar, 2], mesh.points[planar, 2])
-    assert _face_set(out, planes) == _face_set(mesh, planes)
-    assert (out.volumes > 0).all()
-    assert kept_geometry(mesh, out, planes)["kept"]
-    assert verify(out, stack).passed
