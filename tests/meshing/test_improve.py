@@ -181,6 +181,20 @@ def test_bound_on_a_thin_slab_is_what_the_slab_allows():
     assert tet_quality(out)["min_dihedral"].min() <= b["min_dihedral"] + 1e-9
 
 
+
+def test_bound_sees_a_thin_slab_from_either_side_of_its_facets():
+    """A 0.002 slab between two thick ones: its slice facets are interior, and the tets
+    listed first (the owner side of each facet) are all in the thick slabs; the bound
+    still sees the thin side (one side only: 48.2 deg)."""
+    mesh, stack = extruded(z=(0.0, 0.2, 0.202, 0.4), scale=(1.0,) * 4, n_outer=96, n_inner=48)
+    zc = mesh.points[mesh.tets][:, :, 2].mean(axis=1)
+    order = np.argsort((zc > 0.2) & (zc < 0.202), kind="stable")
+    last = TetMesh(mesh.points, mesh.tets[order], mesh.region[order], mesh.region_names)
+    thin = extruded(z=(0.0, 0.002), scale=(1.0, 1.0), n_outer=96, n_inner=48)[0]
+    want = geometric_bound(thin, [0.0, 0.002])["min_dihedral"]
+    assert want < 2
+    assert geometric_bound(last, stack.z)["min_dihedral"] == pytest.approx(want, rel=1e-9)
+
 def test_cap_planes_inside_a_slab_are_kept_and_refined_like_slices():
     """A label that ends between two slices is closed by a flat cap inside the slab; its
     plane is one of the kept planes, and re-triangulating it (not only the slices) is

@@ -463,18 +463,29 @@ def geometric_bound(mesh: TetMesh, planes: NDArray[np.float64] | None = None) ->
     Returns
     -------
     dict
-        ``radius_ratio``, ``min_dihedral`` (degrees): the min over facet triangles of the
-        best value found on that triangle (:func:`_facet_bound`); ``p1_radius_ratio``,
+        ``radius_ratio``, ``min_dihedral`` (degrees): the min over facet triangles (an
+        interior one on the side of the cell that reaches less far from it) of the best
+        value found on that triangle with the apex inside that cell (:func:`_facet_bound`,
+        :func:`_cell_reach`); ``p1_radius_ratio``,
         ``p1_min_dihedral``: their 1st percentiles; ``min_wedge`` and the counts of wedge
         edges below 10 and 25 degrees (:func:`_wedge_angles`).
     """
     planes = slice_planes(mesh) if planes is None else np.asarray(planes, float)
-    f, t0, _ = constraint_faces(mesh, planes)
-    tri = mesh.points[f]
-    if len(tri) == 0:
+    f, t0, t1 = constraint_faces(mesh, planes)
+    if len(f) == 0:
         return {"radius_ratio": 1.0, "min_dihedral": 70.53, "p1_radius_ratio": 1.0,
                 "p1_min_dihedral": 70.53}
-    best_rr, best_dih = _facet_bound(tri, _cell_reach(mesh, planes, tri, t0))
+    # An interior facet (slice plane, interface) from the side whose cell reaches less far
+    # (a thin slab on one side only): the other side's apexes, mirrored, include these.
+    two = np.flatnonzero(t1 >= 0)
+    tri = mesh.points[np.r_[f, f[two][:, ::-1]]]
+    reach = _cell_reach(mesh, planes, tri, np.r_[t0, t1[two]])
+    r1 = reach[len(f):]
+    other = r1 < reach[two]
+    tri, reach = tri[:len(f)], reach[:len(f)]
+    tri[two[other]] = tri[two[other]][:, ::-1]
+    reach[two[other]] = r1[other]
+    best_rr, best_dih = _facet_bound(tri, reach)
     wedge = _wedge_angles(mesh, planes)
     return {"radius_ratio": float(best_rr.min()), "min_dihedral": float(best_dih.min()),
             "p1_radius_ratio": float(np.percentile(best_rr, 1)),
