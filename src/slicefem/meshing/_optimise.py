@@ -442,8 +442,9 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
     rises and the worst angle does not fall, :func:`flip` and that placing again (at most
     ``rounds - 1`` times). Measured on the eight small cases cone, lattice_shift,
     two_to_two, square_circle, offset_circles, y_split, merge, far_coordinates (the
-    mesher's output of :func:`slicefem.meshing.improve.improve`, two jitter seeds): the
-    1st percentile up by 0 to 0.7 deg, no worst angle lower. ``tail=0``: no tail step.
+    mesher's output of :func:`slicefem.meshing.improve.improve`, jitter seeds 20261212
+    and 7): the 1st percentile up by 0.06 to 1.27 deg, no worst angle lower. ``tail=0``:
+    no tail step.
 
     Parameters
     ----------

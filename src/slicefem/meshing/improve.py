@@ -1739,10 +1739,17 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
     rng = np.random.default_rng(seed)
     dirs = rng.normal(size=(n_dirs, 3))
     dirs = np.r_[dirs / np.linalg.norm(dirs, axis=1)[:, None], np.eye(3), -np.eye(3)]
+    # With a target: a vertex whose search found no move and whose star has not changed
+    # since would find none again (the search depends on its star only); it waits until a
+    # neighbour moves, so the tets it held go to other vertices (the 1st percentile of the
+    # eight small cases of ``_optimise.optimise`` up 0.1-0.5 deg more, no worst angle
+    # lower; without a target this changes the worst-first path: y_split, merge 18.1 ->
+    # 14.0 deg).
+    stale = np.zeros(n, bool)
     for _ in range(rounds):
         d = min_dihedral_arrays(pts, tets)[0]
         cand = np.unique(tets[d < below].ravel())
-        cand = cand[free[cand]]
+        cand = cand[free[cand] & ~stale[cand]]
         if len(cand) == 0:
             break
         worst_v = np.full(n, np.inf)
@@ -1788,7 +1795,11 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
                 else:
                     better = wq > best_q + 1e-9
                 best[better], best_q[better] = mv[better], wq[better]
+        moved = vs[(best != pts[vs]).any(axis=1)]
         pts[vs] = best
+        if target > 0:
+            stale[vs] = True
+            stale[tets[np.isin(tets, moved).any(axis=1)].ravel()] = False
     return TetMesh(pts, tets, mesh.region, mesh.region_names, mesh.point_data, mesh.cell_data)
 
 
