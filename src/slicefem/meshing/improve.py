@@ -640,6 +640,19 @@ def _cells(mesh: TetMesh, faces: _Faces, keep: NDArray[np.bool_]) -> tuple[int, 
     return connected_components(g, directed=False)
 
 
+#: The plane refinement makes at most about this many triangles per input vertex of a
+#: plane (over its bounding box): its size follows the slab thickness, and slabs 1e-3 of
+#: the width apart would ask for millions, where the boundary's needles bound the shapes
+#: anyway.
+_PLANE_TRIANGLES = 10
+
+
+def _switch_number(x: float) -> str:
+    """``x`` as Triangle's switch parser reads it: digits and a dot only (it stops at an
+    exponent, so ``a2.9e-06`` would be a maximum area of 2.9)."""
+    return np.format_float_positional(float(x), trim="-")
+
+
 def _refine_plane(xy: NDArray[np.float64], tri: NDArray[np.int64], seg: NDArray[np.int64],
                   max_area: Callable[[NDArray[np.float64]], NDArray[np.float64]],
                   min_angle: float) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
@@ -648,20 +661,22 @@ def _refine_plane(xy: NDArray[np.float64], tri: NDArray[np.int64], seg: NDArray[
     import triangle
     from matplotlib.tri import Triangulation
 
-    amax0 = float(np.min(max_area(xy)))
+    # at most about _PLANE_TRIANGLES triangles per vertex over the bounding box
+    floor = float(np.prod(np.ptp(xy, axis=0))) / (_PLANE_TRIANGLES * len(xy))
+    amax0 = max(float(np.min(max_area(xy))), floor)
     data = {"vertices": xy, "segments": seg}
-    out = triangle.triangulate(data, f"pYYQq{min_angle:g}a{amax0:.17g}")
+    out = triangle.triangulate(data, f"pYYQq{_switch_number(min_angle)}a{_switch_number(amax0)}")
     # Graded: refine where the wanted area is smaller (a few passes).
     for _ in range(6):
         v, t = out["vertices"], out["triangles"]
         c = v[t].mean(axis=1)
-        want = max_area(c)
+        want = np.maximum(max_area(c), floor)
         p = v[t]
         area = 0.5 * np.abs(_cross2(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
         if (area <= 1.5 * want).all() or np.allclose(want, amax0):
             break
         out = triangle.triangulate({"vertices": v, "triangles": t, "segments": out.get("segments", seg),
-                                    "triangle_max_area": want}, f"rpYYQq{min_angle:g}a")
+                                    "triangle_max_area": want}, f"rpYYQq{_switch_number(min_angle)}a")
     v, t = out["vertices"], out["triangles"]
     if len(v) < len(xy) or not np.array_equal(v[:len(xy)], xy):
         raise MeshingError("plane refinement lost or moved an input vertex")
