@@ -176,10 +176,26 @@ def test_bound_on_a_thin_slab_is_what_the_slab_allows():
     r_in = np.sqrt((s - a) * (s - b) * (s - c) / s)
     b = geometric_bound(mesh, stack.z)
     assert b["min_dihedral"] <= np.degrees(np.arctan(0.002 / r_in.max())) + 1e-9
-    # ...and improve() stays within it.
+    # ...and improve()'s result within its own facets' bound (the plane refinement adds
+    # points on the slice facets: smaller triangles there allow more than the raw ones)
     out, _ = improve(mesh, stack)
-    assert tet_quality(out)["min_dihedral"].min() <= b["min_dihedral"] + 1e-9
+    assert tet_quality(out)["min_dihedral"].min() <= geometric_bound(out, stack.z)["min_dihedral"] + 1e-9
 
+
+
+@pytest.mark.parametrize("unit", [1.0, 1e-3])
+def test_thin_slab_planes_are_refined_up_to_the_cap(unit):
+    """A 0.002 slab under a diameter of 2 asks for ~6e5 plane triangles of its thickness;
+    the refinement stops at about _PLANE_TRIANGLES per plane vertex, in any unit."""
+    mesh, stack = extruded(z=(0.0, 0.002), scale=(1.0, 1.0))
+    mesh = TetMesh(mesh.points * unit, mesh.tets, mesh.region, mesh.region_names)
+    P, F, *_ = imp._refined_facets(mesh, np.array([0.0, 0.002 * unit]), None, 1.3)
+    in_plane = (P[F][:, :, 2] == 0.0).all(axis=1)
+    raw = (mesh.points[mesh.tets][:, :, 2] == 0.0).sum(axis=1) == 3
+    nv = int((mesh.points[:, 2] == 0.0).sum())
+    cap = imp._PLANE_TRIANGLES * nv
+    assert cap / 4 <= in_plane.sum() <= 4 * cap
+    assert in_plane.sum() > 4 * raw.sum()
 
 
 def test_bound_sees_a_thin_slab_from_either_side_of_its_facets():

@@ -23,18 +23,12 @@ def _refined(scale: float, area: float) -> tuple[np.ndarray, np.ndarray]:  # in 
 @pytest.mark.parametrize("scale", [1e-3, 1e-6, 1e3])
 def test_the_refinement_is_the_same_in_any_unit(scale):
     # Triangle's switch parser stops at an exponent: "a1e-09" had been a maximum area of 1
-    v1, t1 = _refined(1.0, 3e-3)  # above the cap's floor (1e-3 here)
+    v1, t1 = _refined(1.0, 3e-3)
     vs, ts = _refined(scale, 3e-3)
     assert len(t1) > 1000
     # the same up to Triangle's rounding at other magnitudes (~1 %)
     assert abs(len(ts) - len(t1)) <= 0.03 * len(t1)
     np.testing.assert_allclose(vs[:400], v1[:400], atol=1e-12)  # the input vertices kept
-
-
-def test_a_plane_gets_at_most_about_the_cap_of_triangles():
-    _, t = _refined(1.0, 1e-9)  # a slab 1e-4 of the width thick would ask for ~1e9
-    cap = imp._PLANE_TRIANGLES * len(DISC)
-    assert cap / 4 <= len(t) <= 4 * cap
 
 
 def test_switch_numbers_have_no_exponent():

@@ -640,10 +640,9 @@ def _cells(mesh: TetMesh, faces: _Faces, keep: NDArray[np.bool_]) -> tuple[int, 
     return connected_components(g, directed=False)
 
 
-#: The plane refinement makes at most about this many triangles per input vertex of a
-#: plane (over its bounding box): its size follows the slab thickness, and slabs 1e-3 of
-#: the width apart would ask for millions, where the boundary's needles bound the shapes
-#: anyway.
+#: The plane refinement makes at most about this many triangles per vertex of a plane
+#: (over its bounding box) from the slab thickness: slabs 1e-3 of the width apart would
+#: ask for millions, where the boundary's needles bound the shapes anyway.
 _PLANE_TRIANGLES = 10
 
 
@@ -661,16 +660,14 @@ def _refine_plane(xy: NDArray[np.float64], tri: NDArray[np.int64], seg: NDArray[
     import triangle
     from matplotlib.tri import Triangulation
 
-    # at most about _PLANE_TRIANGLES triangles per vertex over the bounding box
-    floor = float(np.prod(np.ptp(xy, axis=0))) / (_PLANE_TRIANGLES * len(xy))
-    amax0 = max(float(np.min(max_area(xy))), floor)
+    amax0 = float(np.min(max_area(xy)))
     data = {"vertices": xy, "segments": seg}
     out = triangle.triangulate(data, f"pYYQq{_switch_number(min_angle)}a{_switch_number(amax0)}")
     # Graded: refine where the wanted area is smaller (a few passes).
     for _ in range(6):
         v, t = out["vertices"], out["triangles"]
         c = v[t].mean(axis=1)
-        want = np.maximum(max_area(c), floor)
+        want = max_area(c)
         p = v[t]
         area = 0.5 * np.abs(_cross2(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
         if (area <= 1.5 * want).all() or np.allclose(want, amax0):
@@ -753,6 +750,10 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
         thick = [dz[i] for i in (k - 1, k) if 0 <= i < len(dz)]
         h_plane = plane_factor * (min(thick) if thick else float(np.ptp(xy, axis=0).max()))
         area_of = lambda h: np.sqrt(3.0) / 4.0 * h * h  # noqa: E731
+        # at most about _PLANE_TRIANGLES triangles per plane vertex over its bounding box
+        # from the slab thickness (a size field asks for what it asks)
+        h_plane = max(h_plane, float(np.sqrt(np.prod(np.ptp(xy, axis=0))
+                                             / (_PLANE_TRIANGLES * len(xy)) / area_of(1.0))))
 
         side_r = np.c_[r0[sel], r1[sel]]
         finder = None
