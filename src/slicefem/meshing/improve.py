@@ -270,11 +270,18 @@ def constraint_faces(mesh: TetMesh, planes: NDArray[np.float64] | None = None
         The tets on either side (``t1 = -1`` on the boundary).
     """
     planes = slice_planes(mesh) if planes is None else np.asarray(planes, float)
+    uf, keep, *_ = _kept_faces(mesh, planes)
+    return uf.faces[keep], uf.t0[keep], uf.t1[keep]
+
+
+def _kept_faces(mesh: TetMesh, planes: NDArray[np.float64]):  # noqa: ANN202
+    """Every face of the mesh (:func:`_unique_faces`), which of them are kept, and per
+    face the regions on both sides (0 outside) and its slice plane (-1: none)."""
     uf = _unique_faces(mesh.tets)
     r0 = mesh.region[uf.t0]
     r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
-    keep = (uf.t1 < 0) | (r0 != r1) | (_plane_index(mesh.points, uf.faces, planes, _tol(mesh)) >= 0)
-    return uf.faces[keep], uf.t0[keep], uf.t1[keep]
+    pk = _plane_index(mesh.points, uf.faces, planes, _tol(mesh))
+    return uf, (uf.t1 < 0) | (r0 != r1) | (pk >= 0), r0, r1, pk
 
 
 # ---------------------------------------------------------------------------- geometry checks
@@ -502,10 +509,7 @@ def _cell_reach(mesh: TetMesh, planes: NDArray[np.float64], tri: NDArray[np.floa
     Thin slabs (slices 0.002 apart under in-plane edges of 0.1) limit the apex to the
     slab: without this the bound let it rise as high as the triangle is wide (5.6 deg
     where no tet in the slab can reach 1)."""
-    uf = _unique_faces(mesh.tets)
-    r0 = mesh.region[uf.t0]
-    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
-    keep = (uf.t1 < 0) | (r0 != r1) | (_plane_index(mesh.points, uf.faces, planes, _tol(mesh)) >= 0)
+    uf, keep, *_ = _kept_faces(mesh, planes)
     ncell, cell = _cells(mesh, uf, keep)
     p = mesh.points[mesh.tets]
     lo = np.full((ncell, 3), np.inf)
@@ -582,10 +586,7 @@ def _wedge_angles(mesh: TetMesh, planes: NDArray[np.float64]) -> NDArray[np.floa
     wedges of the kept geometry (a surface meeting a slice plane at a small angle)
     bound the reachable quality whatever the mesher.
     """
-    uf = _unique_faces(mesh.tets)
-    r0 = mesh.region[uf.t0]
-    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
-    keep = (uf.t1 < 0) | (r0 != r1) | (_plane_index(mesh.points, uf.faces, planes, _tol(mesh)) >= 0)
+    uf, keep, *_ = _kept_faces(mesh, planes)
     _, cell = _cells(mesh, uf, keep)
     f = uf.faces[keep]
     t0, t1 = uf.t0[keep], uf.t1[keep]
@@ -697,11 +698,7 @@ def _refined_facets(mesh: TetMesh, planes: NDArray[np.float64], size: SizeField 
     of the surface with the side patches refined without ``spread``, from the same plane
     refinement.
     """
-    uf = _unique_faces(mesh.tets)
-    r0 = mesh.region[uf.t0]
-    r1 = np.where(uf.t1 >= 0, mesh.region[np.maximum(uf.t1, 0)], 0)
-    pk = _plane_index(mesh.points, uf.faces, planes, _tol(mesh))
-    keep = (uf.t1 < 0) | (r0 != r1) | (pk >= 0)
+    uf, keep, r0, r1, pk = _kept_faces(mesh, planes)
     ncell, cell = _cells(mesh, uf, keep)
     c0 = cell[uf.t0]
     c1 = np.where(uf.t1 >= 0, cell[np.maximum(uf.t1, 0)], -1)
