@@ -67,6 +67,7 @@ from scipy.sparse.csgraph import connected_components
 
 from slicefem._errors import InputError, MeshingError
 from slicefem.mesh import TET_FACES, TetMesh, tet_volumes
+from slicefem.meshing import _search
 from slicefem.meshing.quality import (min_dihedral_arrays, quality_summary, tet_quality,
                                       tet_quality_arrays)
 from slicefem.meshing.resample import resampled
@@ -1666,7 +1667,6 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
             cand_a = acc[vs] / wsum[vs][:, None]
             if planar is not None:
                 cand_a[:, 2] = np.where(planar[vs], pts[vs, 2], cand_a[:, 2])
-            best_pos = pts[vs].copy()
             best_q = worst_old[vs]
             # Second criterion: the star's shortfall below ``target`` (sum of squares), so a
             # move that lifts the star's other poor tets, its worst one not worse, is kept.
@@ -1685,24 +1685,12 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
                             dv = np.zeros((len(vs), 3))
                             dv[:, ax] = sg * step * hv
                             moves.append(dv)
-            for dv in moves:
-                trial = pts.copy()
-                trial[vs] = pts[vs] + dv
-                if planar is not None:
-                    trial[vs, 2] = np.where(planar[vs], pts[vs, 2], trial[vs, 2])
-                d_new, v_new = min_dihedral_arrays(trial, tets[tt])
-                d_new = np.where(v_new > 0, d_new, -1.0)
-                worst_new = np.full(n, np.inf)
-                np.minimum.at(worst_new, tv, d_new)
-                pen_new = np.zeros(n)
-                np.add.at(pen_new, tv, np.maximum(target - d_new, 0.0) ** 2)
-                wn, pn = worst_new[vs], pen_new[vs]
-                better = ((wn > best_q + 1e-9) & (pn <= best_pen)) | (
-                    (wn >= best_q - 1e-9) & (pn < best_pen * (1 - 1e-6))) if target > 0 else (
-                    wn > best_q + 1e-9)
-                best_pos[better] = trial[vs][better]
-                best_q[better] = wn[better]
-                best_pen[better] = pn[better]
+            trials = np.stack([pts[vs] + dv for dv in moves])
+            if planar is not None:
+                trials[:, :, 2] = np.where(planar[vs], pts[vs, 2], trials[:, :, 2])
+            cnt = np.bincount(tv, minlength=n)[vs]
+            best_pos = _search.try_positions(pts, tets, tt, np.r_[0, np.cumsum(cnt)], vs, trials,
+                                             best_q, best_pen, target)
             changed = (best_pos != pts[vs]).any(axis=1)
             if changed.any():
                 moved_any = True
@@ -1710,6 +1698,10 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
         if not moved_any:
             break
     return TetMesh(pts, tets, mesh.region, mesh.region_names, mesh.point_data, mesh.cell_data)
+
+
+#: The steps of :func:`optimise_worst`'s search, in units of the star's mean edge length.
+_PLACE_STEPS = np.array([0.3, 0.15, 0.07, 0.03, 0.01])
 
 
 def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[np.bool_] | None = None,
@@ -1770,44 +1762,20 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
         pen_v = np.zeros(n)
         if target > 0:
             np.add.at(pen_v, vv, np.repeat(np.maximum(target - d, 0.0) ** 2, 4))
-        taken = np.zeros(len(tets), bool)
-        chosen = []
-        for v in cand[np.argsort(worst_v[cand], kind="stable")]:
-            ts = vt_s[starts[v]:starts[v + 1]]
-            if not taken[ts].any():
-                taken[ts] = True
-                chosen.append(v)
-        vs = np.array(chosen, np.int64)
-        inc = np.concatenate([np.arange(starts[v], starts[v + 1]) for v in vs])
+        vs = _search.independent_set(cand[np.argsort(worst_v[cand], kind="stable")], starts, vt_s,
+                                     len(tets))
+        cnt = starts[vs + 1] - starts[vs]
+        off = np.r_[0, np.cumsum(cnt)]
+        inc = np.repeat(starts[vs] - off[:-1], cnt) + np.arange(off[-1])
         tv, tt = vv_s[inc], vt_s[inc]
         T = tets[tt]
         el = np.linalg.norm(pts[T[:, 0]] - pts[T[:, 1]], axis=1)
         hsum = np.zeros(n)
         np.add.at(hsum, tv, el)
         hv = hsum[vs] / np.bincount(tv, minlength=n)[vs]
-        best, best_q, best_p = pts[vs].copy(), worst_v[vs].copy(), pen_v[vs].copy()
-        for step in (0.3, 0.15, 0.07, 0.03, 0.01):
-            base = best.copy()
-            for dv in dirs:
-                trial = pts.copy()
-                mv = base + step * hv[:, None] * dv
-                mv[:, 2] = np.where(planar[vs], pts[vs, 2], mv[:, 2])
-                trial[vs] = mv
-                dn, vn = min_dihedral_arrays(trial, T)
-                dn = np.where(vn > 0, dn, -1.0)
-                w = np.full(n, np.inf)
-                np.minimum.at(w, tv, dn)
-                wq = w[vs]
-                if target > 0:
-                    pn = np.zeros(n)
-                    np.add.at(pn, tv, np.maximum(target - dn, 0.0) ** 2)
-                    pq = pn[vs]
-                    better = (((wq > best_q + 1e-9) & (pq <= best_p))
-                              | ((wq >= best_q - 1e-9) & (pq < best_p * (1 - 1e-6))))
-                    best_p[better] = pq[better]
-                else:
-                    better = wq > best_q + 1e-9
-                best[better], best_q[better] = mv[better], wq[better]
+        best_q, best_p = worst_v[vs].copy(), pen_v[vs].copy()
+        best = _search.place(pts, tets, tt, off, vs, hv, dirs, _PLACE_STEPS, planar[vs], best_q, best_p,
+                             target)
         moved = vs[(best != pts[vs]).any(axis=1)]
         pts[vs] = best
         if target > 0:

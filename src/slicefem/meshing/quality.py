@@ -38,6 +38,50 @@ _EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 _OPP = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]])
 
 
+def _tet_min_dihedral(p, nrm):  # noqa: ANN001, ANN202
+    """Smallest dihedral angle (degrees; ``0`` if degenerate) and signed volume of the tet
+    whose corners are the rows of ``p`` (4, 3); ``nrm`` (4, 3) is scratch. The one
+    formula of :func:`min_dihedral_arrays` and of the placement searches
+    (:mod:`slicefem.meshing._search`), so both give the same bits."""
+    a0, a1, a2 = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1], p[1, 2] - p[0, 2]
+    b0, b1, b2 = p[2, 0] - p[0, 0], p[2, 1] - p[0, 1], p[2, 2] - p[0, 2]
+    c0, c1, c2 = p[3, 0] - p[0, 0], p[3, 1] - p[0, 1], p[3, 2] - p[0, 2]
+    det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+    vol = det / 6.0
+    if not abs(det) > 0:
+        return 0.0, vol
+    # Outward unit normal of the face opposite each vertex.
+    for j in range(4):
+        i0 = (j + 1) % 4
+        i1 = (j + 2) % 4
+        i2 = (j + 3) % 4
+        u0, u1, u2 = p[i1, 0] - p[i0, 0], p[i1, 1] - p[i0, 1], p[i1, 2] - p[i0, 2]
+        v0, v1, v2 = p[i2, 0] - p[i0, 0], p[i2, 1] - p[i0, 1], p[i2, 2] - p[i0, 2]
+        nx = u1 * v2 - u2 * v1
+        ny = u2 * v0 - u0 * v2
+        nz = u0 * v1 - u1 * v0
+        w0, w1, w2 = p[j, 0] - p[i0, 0], p[j, 1] - p[i0, 1], p[j, 2] - p[i0, 2]
+        if (nx * w0 + ny * w1 + nz * w2) > 0:  # point away from vertex j
+            nx, ny, nz = -nx, -ny, -nz
+        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if not ln > 0:
+            return 0.0, vol
+        nrm[j, 0] = nx / ln
+        nrm[j, 1] = ny / ln
+        nrm[j, 2] = nz / ln
+    best = 1.0
+    for j in range(4):
+        for k in range(j + 1, 4):
+            cs = -(nrm[j, 0] * nrm[k, 0] + nrm[j, 1] * nrm[k, 1] + nrm[j, 2] * nrm[k, 2])
+            # The smallest angle has the largest cosine.
+            if j == 0 and k == 1:
+                best = cs
+            elif cs > best:
+                best = cs
+    best = min(1.0, max(-1.0, best))
+    return np.degrees(np.arccos(best)), vol
+
+
 def _min_dihedral_py(points, tets, out_min, out_vol):  # noqa: ANN001, ANN202
     """Kernel of :func:`min_dihedral_arrays` (compiled by numba on first use)."""
     p = np.empty((4, 3))
@@ -46,52 +90,26 @@ def _min_dihedral_py(points, tets, out_min, out_vol):  # noqa: ANN001, ANN202
         for j in range(4):
             for d in range(3):
                 p[j, d] = points[tets[t, j], d]
-        a0, a1, a2 = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1], p[1, 2] - p[0, 2]
-        b0, b1, b2 = p[2, 0] - p[0, 0], p[2, 1] - p[0, 1], p[2, 2] - p[0, 2]
-        c0, c1, c2 = p[3, 0] - p[0, 0], p[3, 1] - p[0, 1], p[3, 2] - p[0, 2]
-        det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
-        out_vol[t] = det / 6.0
-        if not abs(det) > 0:
-            out_min[t] = 0.0
-            continue
-        # Outward unit normal of the face opposite each vertex.
-        bad = False
-        for j in range(4):
-            i0 = (j + 1) % 4
-            i1 = (j + 2) % 4
-            i2 = (j + 3) % 4
-            u0, u1, u2 = p[i1, 0] - p[i0, 0], p[i1, 1] - p[i0, 1], p[i1, 2] - p[i0, 2]
-            v0, v1, v2 = p[i2, 0] - p[i0, 0], p[i2, 1] - p[i0, 1], p[i2, 2] - p[i0, 2]
-            nx = u1 * v2 - u2 * v1
-            ny = u2 * v0 - u0 * v2
-            nz = u0 * v1 - u1 * v0
-            w0, w1, w2 = p[j, 0] - p[i0, 0], p[j, 1] - p[i0, 1], p[j, 2] - p[i0, 2]
-            if (nx * w0 + ny * w1 + nz * w2) > 0:  # point away from vertex j
-                nx, ny, nz = -nx, -ny, -nz
-            ln = np.sqrt(nx * nx + ny * ny + nz * nz)
-            if not ln > 0:
-                bad = True
-                break
-            nrm[j, 0] = nx / ln
-            nrm[j, 1] = ny / ln
-            nrm[j, 2] = nz / ln
-        if bad:
-            out_min[t] = 0.0
-            continue
-        best = 1.0
-        for j in range(4):
-            for k in range(j + 1, 4):
-                cs = -(nrm[j, 0] * nrm[k, 0] + nrm[j, 1] * nrm[k, 1] + nrm[j, 2] * nrm[k, 2])
-                # The smallest angle has the largest cosine.
-                if j == 0 and k == 1:
-                    best = cs
-                elif cs > best:
-                    best = cs
-        best = min(1.0, max(-1.0, best))
-        out_min[t] = np.degrees(np.arccos(best))
+        out_min[t], out_vol[t] = _tet_min_dihedral(p, nrm)
 
 
 _MIN_DIH_KERNEL: list = []
+
+
+def _jit_kernels() -> None:
+    """Compile :func:`_tet_min_dihedral` and :func:`_min_dihedral_py` (in place of the
+    Python functions, so kernels elsewhere can call them)."""
+    if not _MIN_DIH_KERNEL:
+        try:
+            import numba
+
+            jit = numba.njit(cache=True, nogil=True)
+            g = globals()
+            for name in ("_tet_min_dihedral", "_min_dihedral_py"):
+                g[name] = jit(g[name])
+        except ImportError:  # pragma: no cover - numba is a dependency
+            pass
+        _MIN_DIH_KERNEL.append(globals()["_min_dihedral_py"])
 
 
 def min_dihedral_arrays(points: NDArray[np.float64], tets: NDArray[np.int64]
@@ -101,13 +119,7 @@ def min_dihedral_arrays(points: NDArray[np.float64], tets: NDArray[np.int64]
     The same values as ``tet_quality_arrays(...)["min_dihedral"]`` and ``["volume"]``
     (degenerate tets: angle 0); for the inner loops of the smoothing.
     """
-    if not _MIN_DIH_KERNEL:
-        try:
-            import numba
-
-            _MIN_DIH_KERNEL.append(numba.njit(cache=True, nogil=True)(_min_dihedral_py))
-        except ImportError:  # pragma: no cover - numba is a dependency
-            _MIN_DIH_KERNEL.append(_min_dihedral_py)
+    _jit_kernels()
     pts = np.ascontiguousarray(points, np.float64)
     tt = np.ascontiguousarray(tets, np.int64)
     out_min, out_vol = np.empty(len(tt)), np.empty(len(tt))
