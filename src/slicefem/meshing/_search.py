@@ -24,38 +24,61 @@ __all__ = ["independent_set", "place", "try_positions"]
 _KERNELS: dict = {}
 
 
-def _star_trial(P, T, tt, lo, hi, v, mv, bq, bp, target, p, nrm):  # noqa: ANN001, ANN202
+def _tet_at(P, T, t, v, mv, p, nrm):  # noqa: ANN001, ANN202
+    """Smallest dihedral angle of tet ``t`` with its vertex ``v`` at ``mv``; ``-1`` unless
+    positive."""
+    for a in range(4):
+        u = T[t, a]
+        if u == v:
+            p[a, 0], p[a, 1], p[a, 2] = mv[0], mv[1], mv[2]
+        else:
+            p[a, 0], p[a, 1], p[a, 2] = P[u, 0], P[u, 1], P[u, 2]
+    d, vol = quality._tet_min_dihedral(p, nrm)
+    return d if vol > 0 else -1.0
+
+
+def _star_trial(P, T, tt, lo, hi, first, v, mv, bq, bp, target, p, nrm):  # noqa: ANN001, ANN202
     """The star of ``v`` (tets ``tt[lo:hi]``) with ``v`` at ``mv``: ``(better, worst,
-    shortfall)``. Better: the worst angle rises by more than ``1e-9`` and the shortfall
-    below ``target`` (sum of squared degrees) does not grow, or (``target > 0``) the worst
-    angle is not lower and the shortfall shrinks by a relative ``1e-6``. A tet that is not
-    positive counts ``-1``. Stops at the first tet that rules the trial out."""
+    shortfall, where the worst is)``. Better: the worst angle rises by more than ``1e-9``
+    and the shortfall below ``target`` (sum of squared degrees) does not grow, or
+    (``target > 0``) the worst angle is not lower and the shortfall shrinks by a relative
+    ``1e-6``. A tet that is not positive counts ``-1``. The tet ``tt[first]`` (the worst
+    at the best position so far) is tried first, then all in order (the shortfall summed
+    in that order); stops at the first tet that rules the trial out."""
+    d = _tet_at(P, T, tt[first], v, mv, p, nrm)
+    if (d < bq - 1e-9) if target > 0 else not d > bq + 1e-9:
+        return False, d, 0.0, first
     w = np.inf
+    at = first
     pn = 0.0
     for j in range(lo, hi):
-        t = tt[j]
-        for a in range(4):
-            u = T[t, a]
-            if u == v:
-                p[a, 0], p[a, 1], p[a, 2] = mv[0], mv[1], mv[2]
-            else:
-                p[a, 0], p[a, 1], p[a, 2] = P[u, 0], P[u, 1], P[u, 2]
-        d, vol = quality._tet_min_dihedral(p, nrm)
-        if not vol > 0:
-            d = -1.0
-        w = min(w, d)
+        d = _tet_at(P, T, tt[j], v, mv, p, nrm)
+        if d < w:
+            w, at = d, j
         if target > 0:
             if d < bq - 1e-9:
-                return False, w, pn
+                return False, w, pn, at
             s = max(target - d, 0.0)
             pn += s * s
             if pn > bp:  # neither criterion can hold: the sum only grows
-                return False, w, pn
+                return False, w, pn, at
         elif not d > bq + 1e-9:
-            return False, w, pn
+            return False, w, pn, at
     if target > 0:
-        return ((w > bq + 1e-9) and (pn <= bp)) or ((w >= bq - 1e-9) and (pn < bp * (1 - 1e-6))), w, pn
-    return w > bq + 1e-9, w, pn
+        ok = ((w > bq + 1e-9) and (pn <= bp)) or ((w >= bq - 1e-9) and (pn < bp * (1 - 1e-6)))
+        return ok, w, pn, at
+    return w > bq + 1e-9, w, pn, at
+
+
+def _worst_tet(P, T, tt, lo, hi, v, p, nrm):  # noqa: ANN001, ANN202
+    """Where in ``tt[lo:hi]`` the star of ``v``, as it is, has its worst tet."""
+    w = np.inf
+    at = lo
+    for j in range(lo, hi):
+        d = _tet_at(P, T, tt[j], v, P[v], p, nrm)
+        if d < w:
+            w, at = d, j
+    return at
 
 
 def _place_kernel(P, T, tt, off, vs, hv, dirs, steps, planar, best, best_q, best_p, target):  # noqa: ANN001, ANN202
@@ -68,6 +91,7 @@ def _place_kernel(P, T, tt, off, vs, hv, dirs, steps, planar, best, best_q, best
     base = np.empty(3)
     for i in range(len(vs)):
         v = vs[i]
+        first = _worst_tet(P, T, tt, off[i], off[i + 1], v, p, nrm)
         for s in range(len(steps)):
             for d in range(3):
                 base[d] = best[i, d]
@@ -77,12 +101,13 @@ def _place_kernel(P, T, tt, off, vs, hv, dirs, steps, planar, best, best_q, best
                     mv[d] = base[d] + sh * dirs[k, d]
                 if planar[i]:
                     mv[2] = P[v, 2]
-                ok, w, pn = _star_trial(P, T, tt, off[i], off[i + 1], v, mv, best_q[i], best_p[i],
-                                        target, p, nrm)
+                ok, w, pn, at = _star_trial(P, T, tt, off[i], off[i + 1], first, v, mv, best_q[i],
+                                            best_p[i], target, p, nrm)
                 if ok:
                     for d in range(3):
                         best[i, d] = mv[d]
                     best_q[i] = w
+                    first = at
                     if target > 0:
                         best_p[i] = pn
 
@@ -94,16 +119,18 @@ def _try_kernel(P, T, tt, off, vs, trials, best, best_q, best_p, target):  # noq
     nrm = np.empty((4, 3))
     mv = np.empty(3)
     for i in range(len(vs)):
+        first = _worst_tet(P, T, tt, off[i], off[i + 1], vs[i], p, nrm)
         for k in range(trials.shape[0]):
             for d in range(3):
                 mv[d] = trials[k, i, d]
-            ok, w, pn = _star_trial(P, T, tt, off[i], off[i + 1], vs[i], mv, best_q[i], best_p[i],
-                                    target, p, nrm)
+            ok, w, pn, at = _star_trial(P, T, tt, off[i], off[i + 1], first, vs[i], mv, best_q[i],
+                                        best_p[i], target, p, nrm)
             if ok:
                 for d in range(3):
                     best[i, d] = mv[d]
                 best_q[i] = w
                 best_p[i] = pn
+                first = at
 
 
 def _independent_kernel(order, starts, vt_s, taken, out):  # noqa: ANN001, ANN202
@@ -131,7 +158,7 @@ def _kernel(name: str):  # noqa: ANN202
         quality._jit_kernels()
         jit = numba.njit(cache=True, nogil=True)
         g = globals()
-        for k in ("_star_trial", "_place_kernel", "_try_kernel", "_independent_kernel"):
+        for k in ("_tet_at", "_star_trial", "_worst_tet", "_place_kernel", "_try_kernel", "_independent_kernel"):
             g[k] = jit(g[k])
         _KERNELS.update(place=g["_place_kernel"], try_positions=g["_try_kernel"],
                         independent=g["_independent_kernel"])
