@@ -9,7 +9,8 @@ so the result is the same) and a trial stops at the first star tet that already 
 it is no better. The angles are the bits of
 :func:`~slicefem.meshing.quality.min_dihedral_arrays` (one formula,
 :func:`slicefem.meshing.quality._tet_min_dihedral`), so the meshes are identical to the
-array form's.
+array form's. The vertices of a set are searched in parallel (numba ``prange``; each one
+writes only its own row, so the result does not depend on the threads).
 """
 
 from __future__ import annotations
@@ -85,11 +86,11 @@ def _place_kernel(P, T, tt, off, vs, hv, dirs, steps, planar, best, best_q, best
     """Direct search of each vertex ``vs[i]`` (star ``tt[off[i]:off[i + 1]]``): at each
     step, every direction from the best position at the step's start, in order; ``best``,
     ``best_q``, ``best_p`` updated in place."""
-    p = np.empty((4, 3))
-    nrm = np.empty((4, 3))
-    mv = np.empty(3)
-    base = np.empty(3)
-    for i in range(len(vs)):
+    for i in prange(len(vs)):  # noqa: F821 - numba's, bound when compiled
+        p = np.empty((4, 3))
+        nrm = np.empty((4, 3))
+        mv = np.empty(3)
+        base = np.empty(3)
         v = vs[i]
         first = _worst_tet(P, T, tt, off[i], off[i + 1], v, p, nrm)
         for s in range(len(steps)):
@@ -115,10 +116,10 @@ def _place_kernel(P, T, tt, off, vs, hv, dirs, steps, planar, best, best_q, best
 def _try_kernel(P, T, tt, off, vs, trials, best, best_q, best_p, target):  # noqa: ANN001, ANN202
     """Each vertex ``vs[i]`` tried at ``trials[:, i]``, in order; ``best``, ``best_q``,
     ``best_p`` updated in place."""
-    p = np.empty((4, 3))
-    nrm = np.empty((4, 3))
-    mv = np.empty(3)
-    for i in range(len(vs)):
+    for i in prange(len(vs)):  # noqa: F821
+        p = np.empty((4, 3))
+        nrm = np.empty((4, 3))
+        mv = np.empty(3)
         first = _worst_tet(P, T, tt, off[i], off[i + 1], vs[i], p, nrm)
         for k in range(trials.shape[0]):
             for d in range(3):
@@ -158,8 +159,11 @@ def _kernel(name: str):  # noqa: ANN202
         quality._jit_kernels()
         jit = numba.njit(cache=True, nogil=True)
         g = globals()
-        for k in ("_tet_at", "_star_trial", "_worst_tet", "_place_kernel", "_try_kernel", "_independent_kernel"):
+        g["prange"] = numba.prange
+        for k in ("_tet_at", "_star_trial", "_worst_tet", "_independent_kernel"):
             g[k] = jit(g[k])
+        for k in ("_place_kernel", "_try_kernel"):  # vertices of the set in parallel
+            g[k] = numba.njit(cache=True, nogil=True, parallel=True)(g[k])
         _KERNELS.update(place=g["_place_kernel"], try_positions=g["_try_kernel"],
                         independent=g["_independent_kernel"])
     return _KERNELS[name]
