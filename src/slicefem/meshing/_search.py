@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from slicefem.meshing import quality
 
-__all__ = ["independent_set", "place", "try_positions"]
+__all__ = ["greedy_colouring", "independent_set", "place", "try_positions"]
 
 _KERNELS: dict = {}
 
@@ -152,6 +152,25 @@ def _independent_kernel(order, starts, vt_s, taken, out):  # noqa: ANN001, ANN20
     return m
 
 
+def _colouring_kernel(order, indptr, indices, colour):  # noqa: ANN001, ANN202
+    """Each vertex of ``order``, in turn, takes the smallest colour none of its neighbours
+    (``indices[indptr[v]:indptr[v + 1]]``) has."""
+    used = np.zeros(indptr.shape[0] + 1, np.bool_)
+    for v in order:
+        for j in range(indptr[v], indptr[v + 1]):
+            c = colour[indices[j]]
+            if c >= 0:
+                used[c] = True
+        c = 0
+        while used[c]:
+            c += 1
+        colour[v] = c
+        for j in range(indptr[v], indptr[v + 1]):
+            c2 = colour[indices[j]]
+            if c2 >= 0:
+                used[c2] = False
+
+
 def _kernel(name: str):  # noqa: ANN202
     if not _KERNELS:
         import numba
@@ -160,13 +179,24 @@ def _kernel(name: str):  # noqa: ANN202
         jit = numba.njit(cache=True, nogil=True)
         g = globals()
         g["prange"] = numba.prange
-        for k in ("_tet_at", "_star_trial", "_worst_tet", "_independent_kernel"):
+        for k in ("_tet_at", "_star_trial", "_worst_tet", "_independent_kernel", "_colouring_kernel"):
             g[k] = jit(g[k])
         for k in ("_place_kernel", "_try_kernel"):  # vertices of the set in parallel
             g[k] = numba.njit(cache=True, nogil=True, parallel=True)(g[k])
         _KERNELS.update(place=g["_place_kernel"], try_positions=g["_try_kernel"],
-                        independent=g["_independent_kernel"])
+                        independent=g["_independent_kernel"], colouring=g["_colouring_kernel"])
     return _KERNELS[name]
+
+
+def greedy_colouring(order: NDArray[np.int64], indptr: NDArray[np.int64], indices: NDArray[np.int64],
+                     n: int) -> NDArray[np.int64]:
+    """Colours of ``n`` vertices (``-1``: not in ``order``), each vertex of ``order`` in
+    turn the smallest colour its neighbours in the graph (CSR ``indptr``, ``indices``) do
+    not have: vertices of one colour share no edge."""
+    colour = np.full(n, -1, np.int64)
+    _kernel("colouring")(np.ascontiguousarray(order, np.int64), np.ascontiguousarray(indptr, np.int64),
+                         np.ascontiguousarray(indices, np.int64), colour)
+    return colour
 
 
 def independent_set(order: NDArray[np.int64], starts: NDArray[np.int64], vt_s: NDArray[np.int64],

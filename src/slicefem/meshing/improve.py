@@ -1629,21 +1629,15 @@ def smooth_interior(mesh: TetMesh, fixed: NDArray[np.bool_], *, sweeps: int = 4,
     e = tets[:, _EDGES].reshape(-1, 2)
     adj = coo_matrix((np.ones(len(e) * 2), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
                      shape=(n, n)).tocsr()
-    colour = np.full(n, -1)
-    for v in np.flatnonzero(free)[np.argsort(-np.diff(adj.indptr)[free], kind="stable")]:
-        nb = adj.indices[adj.indptr[v]:adj.indptr[v + 1]]
-        taken = set(colour[nb][colour[nb] >= 0].tolist())
-        c = 0
-        while c in taken:
-            c += 1
-        colour[v] = c
+    colour = _search.greedy_colouring(np.flatnonzero(free)[np.argsort(-np.diff(adj.indptr)[free], kind="stable")],
+                                      adj.indptr, adj.indices, n)
     for _ in range(sweeps):
         moved_any = False
         for c in range(colour.max() + 1):
             vs = np.flatnonzero(colour == c)
             if len(vs) == 0:
                 continue
-            inc = np.isin(vv_s, vs)
+            inc = colour[vv_s] == c
             tv, tt = vv_s[inc], vt_s[inc]
             q_old = min_dihedral_arrays(pts, tets[tt])[0]
             worst_old = np.full(n, np.inf)
