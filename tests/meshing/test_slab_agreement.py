@@ -115,3 +115,26 @@ def test_cocircular_stacks_with_sliver_steiner_points_verify(monkeypatch):
     rep = verify(r.mesh, st, expected_components=case.expected_components,
                  expected_genus=case.expected_genus)
     assert rep.passed, rep.summary()
+
+
+@pytest.mark.parametrize("n", [6, 330, 3000])
+def test_the_pipe_and_the_file_dump_give_the_same_cells(n, monkeypatch):
+    """The dump goes through a pipe when it fits (``PIPE_BYTES``), else a file: the same
+    bytes, so the same cells in the same order, and the bound holds. 3,000 points need
+    a pipe of 2.3 MB, over Linux's default limit of 1 MiB: the pipe is refused (None)
+    and the dump falls back on a file."""
+    from slicefem.meshing import _slab
+
+    rng = np.random.default_rng(n)
+    pts = np.c_[rng.uniform(-50, 50, (n, 2)), np.repeat([0.0, 1.5], [n // 2, n - n // 2])]
+    dt = _slab.triangulate(pts)
+    bound = _slab._dump_bound(n, dt.number_of_cells())
+    piped = _slab._dump_pipe(dt, bound)
+    monkeypatch.setattr(_slab, "PIPE_BYTES", 0)
+    filed = _slab._dump(dt, n)
+    assert len(filed) <= bound
+    if n < 3000:
+        assert piped == filed
+    via_file = _slab.finite_cells(dt, pts)
+    monkeypatch.setattr(_slab, "PIPE_BYTES", 1 << 30)
+    assert np.array_equal(via_file, _slab.finite_cells(dt, pts))
