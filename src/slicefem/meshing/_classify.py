@@ -148,7 +148,7 @@ def classify_slice(
     pos = np.minimum(np.searchsorted(edge_key, ck), max(E - 1, 0))
     present = edge_key[pos] == ck if E else np.zeros(len(ck), bool)
     missing_key = ck[~present]
-    missing = np.c_[missing_key // n, missing_key % n]
+    missing = np.column_stack((missing_key // n, missing_key % n))
     is_contour = np.zeros(E, bool)
     is_contour[pos[present]] = True
     inner = count == 2
@@ -192,7 +192,7 @@ def classify_slice(
     blob_polygons = []
     # lowest and highest fill around each vertex (void = 0; hull vertices see void)
     hull = ~inner
-    he = np.c_[edge_key[hull] // n, edge_key[hull] % n].ravel()
+    he = np.column_stack((edge_key[hull] // n, edge_key[hull] % n)).ravel()
     vmin = np.full(n, np.iinfo(np.int64).max, np.int64)
     vmax = np.full(n, -1, np.int64)
     np.minimum.at(vmin, tri.ravel(), np.repeat(tri_fill, 3))
@@ -235,7 +235,7 @@ def circumcentres(p: NDArray[np.float64]) -> NDArray[np.float64]:
     d = 2.0 * (ba[:, 0] * ca[:, 1] - ba[:, 1] * ca[:, 0])
     d = np.where(d == 0, np.finfo(float).tiny, d)
     b2, c2 = (ba**2).sum(1), (ca**2).sum(1)
-    return a + np.c_[(ca[:, 1] * b2 - ba[:, 1] * c2) / d, (ba[:, 0] * c2 - ca[:, 0] * b2) / d]
+    return a + np.column_stack(((ca[:, 1] * b2 - ba[:, 1] * c2) / d, (ba[:, 0] * c2 - ca[:, 0] * b2) / d))
 
 
 def _blob_polygons(solid, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202

@@ -107,7 +107,7 @@ def _frame(stack: ContourStack, k: int, spacing: float,
     # Rotate by an irrational fraction of the vertex angle so frames never repeat in xy.
     phase = (k * 0.6180339887498949 % 1.0) * 2 * np.pi / FRAME_VERTICES
     t = phase + np.arange(FRAME_VERTICES) * 2 * np.pi / FRAME_VERTICES
-    return centre + radius * np.c_[np.cos(t), np.sin(t)]
+    return centre + radius * np.column_stack((np.cos(t), np.sin(t)))
 
 
 def _near_hull(stack: ContourStack, k: int, margin: float) -> shapely.Polygon:
@@ -140,8 +140,8 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
     # pointwise filters over all levels at once, then the finer-grid clearance level by
     # level
     steps = spacing * 2.0 ** np.arange(GRADE_LEVELS + 1)
-    d_min = np.r_[0.5 * spacing, GRADE_BAND * steps[:-1]]
-    d_max = np.r_[GRADE_BAND * steps[:-1], np.inf]
+    d_min = np.concatenate(([0.5 * spacing], GRADE_BAND * steps[:-1]))
+    d_max = np.concatenate((GRADE_BAND * steps[:-1], [np.inf]))
     grids = []
     for level, step in enumerate(steps):
         a = np.maximum(lo - d_max[level], f_lo)
@@ -152,7 +152,7 @@ def _grid_points(sl: Slice, frame: NDArray[np.float64], spacing: float, k: int,
         if nx * ny > 4_000_000:
             raise ValueError(f"interior spacing {spacing:g} is too small for the slice extent")
         off = rng.uniform(0, 1, 2)
-        iy, ix = np.mgrid[0:ny, 0:nx]
+        iy, ix = np.indices((ny, nx))
         x = a[0] + (ix + 0.5 * (iy % 2) + off[0]) * step
         y = a[1] + (iy + off[1]) * dy
         g = np.column_stack((x.ravel(), y.ravel()))
@@ -193,7 +193,7 @@ def _triangulate(sl: Slice, frame: NDArray[np.float64], extra: NDArray[np.float6
     grid, and Triangle's refinement instead)."""
     loops = sl.loops
     n_c = np.array([len(lp) for lp in loops], dtype=np.int64)
-    start = np.r_[0, np.cumsum(n_c)[:-1]]
+    start = np.concatenate(([0], np.cumsum(n_c)[:-1]))
     if len(extra) and len(grid):
         d, _ = cKDTree(extra.reshape(-1, 2)).query(grid, k=1)
         grid = grid[d >= 0.5 * spacing]

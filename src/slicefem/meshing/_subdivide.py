@@ -142,7 +142,7 @@ def pieces(kind: NDArray[np.int64], v: NDArray[np.int64], cut: NDArray[np.int64]
     the parent's orientation), never from rounded coordinates. Prisms are cut as
     :func:`split_prisms` does (numba, one pass).
     """
-    X = np.ascontiguousarray(np.c_[v, cut], np.int64)
+    X = np.ascontiguousarray(np.column_stack((v, cut)), np.int64)
     return _pieces_nb(np.ascontiguousarray(kind, np.int64), X,
                       np.ascontiguousarray(lower, np.bool_), np.ascontiguousarray(upper, np.bool_),
                       np.ascontiguousarray(parity, np.bool_), _TEMPLATES, _DET_SIGN)

@@ -195,7 +195,8 @@ def _components(kind, v, nA, c1, c2, CA: SliceClasses, CB: SliceClasses, j: int)
     if n == 0:
         return np.full(CA.n + CB.n, -1, np.int64)
     comp = components(n, np.array(rows, np.int64), np.array(cols, np.int64))
-    blob = np.r_[CA.vert_blob[j], np.where(CB.vert_blob[j] >= 0, CB.vert_blob[j] + nb_a, -1)]
+    blob = np.concatenate((CA.vert_blob[j],
+                           np.where(CB.vert_blob[j] >= 0, CB.vert_blob[j] + nb_a, -1)))
     return np.where(blob >= 0, comp[np.maximum(blob, 0)], -1).astype(np.int64)
 
 
@@ -389,7 +390,7 @@ def reconstruct(
 
     # --- global vertex ids: slice points first
     offsets = np.r_[0, np.cumsum([len(s.xy) for s in S])]
-    pts = [np.c_[s.xy, np.full(len(s.xy), z[k])] for k, s in enumerate(S)]
+    pts = [np.column_stack((s.xy, np.full(len(s.xy), z[k]))) for k, s in enumerate(S)]
     n_points = int(offsets[-1])
 
     # --- per slab: classification of tets, components, pieces
@@ -589,13 +590,13 @@ def _slab_stage(k, S, z, classes, slab_tets, R, three, offsets, first_point,  # 
     # cut vertices: one per cross edge of a kept tet
     cut_all, cross = cut_vertices(kind, v, lower | upper, (0, nA), n_points)
     ea, eb = cross[:, 0], cross[:, 1]
-    pa = np.c_[S[k].xy, np.full(nA, z[k])]
-    pb = np.c_[S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])]
+    pa = np.column_stack((S[k].xy, np.full(nA, z[k])))
+    pb = np.column_stack((S[k + 1].xy, np.full(len(S[k + 1].xy), z[k + 1])))
     # the first cut plane, λ = 1/n
     mid = pa[ea] + (pb[eb - nA] - pa[ea]) / n_layers
     mid[:, 2] = z[k] + (z[k + 1] - z[k]) / n_layers
     # global ids of slab vertices
-    g = np.r_[np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]]
+    g = np.concatenate((np.arange(nA) + offsets[k], np.arange(len(pb)) + offsets[k + 1]))
     vg = g[v[used]]
     vg_all = np.zeros((len(kind), 4), np.int64)
     vg_all[used] = vg
@@ -712,7 +713,7 @@ def _repair(kind, v, odd, level_lower, level_upper, c1, c2, blocked, vcls, touch
         n_sep = 0 if touch is None else _separate_touching(kb, vb, 0, lo, c1b, bb, touch)
         vr = [repair_region_vertices(stars_l, lo, c1b, bb),
               repair_region_vertices(stars_u, up, c2b, bb)]
-        both = np.r_[lo, up]
+        both = np.concatenate((lo, up))
         mstats = repair_mid_faces(mids, both, own2, blk2)
         lo[:], up[:] = both[:len(lo)], both[len(lo):]
         rstats = [repair_region_rings(rings, lo, c1b, bb, an_rl_any),
