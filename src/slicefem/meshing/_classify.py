@@ -249,8 +249,9 @@ def _blob_polygons(solid, xy, tri, blob_t, n_blobs):  # noqa: ANN001, ANN202
     o = np.lexsort((-area, blob_t))
     first = o[np.searchsorted(blob_t[o], np.arange(n_blobs))]
     cen = p[first].mean(axis=1)
-    out = []
-    for c in cen:
-        hit = [q for q in parts if shapely.contains_xy(q, c[0], c[1])]
-        out.append(hit[0] if hit else shapely.Point(c).buffer(1e-12))
-    return out
+    # every (centre, part) pair in one call (a call per pair was half of this function)
+    geoms = np.empty(len(parts), object)
+    geoms[:] = parts
+    inside = shapely.contains_xy(geoms[None, :], cen[:, :1], cen[:, 1:])
+    return [parts[int(np.argmax(row))] if row.any() else shapely.Point(c).buffer(1e-12)
+            for c, row in zip(cen, inside)]
