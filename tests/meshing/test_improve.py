@@ -789,3 +789,63 @@ def test_benchmark_hausdorff_measures_the_distance_to_the_analytic_surface():
     d = 5 * step
     assert abs(h(mesh.translated([d, 0, 0])) - d) < step
     assert abs(h(mesh.translated([0, 0, d])) - d) < step
+
+
+def _needle_tube(k=40, r=0.25):
+    """A tube (one cell) between the slices z = 0 and 0.5 with a ring of vertices at 0.25
+    rotated half a step: needle walls (edges 0.04 around, 0.25 up), as the tooth's pulp
+    canals; its tets from TetGen."""
+    th = np.arange(k) * 2 * np.pi / k
+    ring = lambda z, ph: np.c_[r * np.cos(th + ph), r * np.sin(th + ph), np.full(k, z)]  # noqa: E731
+    P = np.r_[ring(0.0, 0.0), ring(0.25, np.pi / k), ring(0.5, 0.0), [[0, 0, 0], [0, 0, 0.5]]]
+    F = []
+    for i in range(k):
+        j = (i + 1) % k
+        F += [[i, j, k + i], [j, k + j, k + i], [k + i, k + j, 2 * k + j], [k + i, 2 * k + j, 2 * k + i],
+              [3 * k, j, i], [3 * k + 1, 2 * k + i, 2 * k + j]]
+    F = np.array(F)
+    p, t, reg = imp._mesh_tetgen(P, F, None, np.array([[0.0, 0.0, 0.25]]), np.array([1]), None, 1.3, 12.0)
+    return TetMesh(p, imp._orient(p, t), reg, region_names={1: "solid"}), P, F
+
+
+def test_cells_are_cut_at_a_ring_of_needles_between_the_slices():
+    mesh, P, F = _needle_tube()
+    planes = np.array([0.0, 0.5])
+    pairs = np.tile([-1, 0], (len(F), 1))
+    cell = np.zeros(mesh.n_tets, np.int64)
+    seeds, seed_region = np.array([[0.0, 0.0, 0.25]]), np.array([1])
+    P2, F2, p2, n2, s2, r2, v2, parent = imp._cut_cells(mesh, cell, P, F, pairs, 1, planes, seeds,
+                                                        seed_region, 1.3, 28.0)
+    assert n2 == 2 and parent.tolist() == [0, 0] and r2.tolist() == [1, 1]
+    assert s2[0, 2] < 0.25 < s2[1, 2] and (np.hypot(s2[:, 0], s2[:, 1]) < 0.25).all()  # a seed in each piece
+    np.testing.assert_allclose(v2, [mesh.volumes.sum() / 2] * 2, rtol=1e-9)  # symmetric halves
+    cut = F2[len(F):]
+    assert (p2[len(F):] == [0, 1]).all() and np.all(P2[cut][:, :, 2] == 0.25)
+    # the cut covers the ring's polygon
+    tri = P2[cut]
+    area = 0.5 * np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2]).sum()
+    ring = P[40:80, :2]
+    poly = 0.5 * abs(np.sum(ring[:, 0] * np.roll(ring[:, 1], -1) - np.roll(ring[:, 0], -1) * ring[:, 1]))
+    assert area == pytest.approx(poly, rel=1e-12)
+    # each facet is in one half, and the pieces mesh (with their volumes)
+    z = P[F][:, :, 2]
+    assert ((p2[:len(F)].max(axis=1) == 1) == (z.min(axis=1) >= 0.25)).all()
+    notes = []
+    m = imp._compact(*imp._mesh_cells(P2, F2, p2, n2, s2, r2, v2, None, None, "gmsh", 1.3, 12.0, notes),
+                     mesh.region_names)
+    assert notes == []
+    check_mesh(m)
+    assert m.volumes.sum() == pytest.approx(mesh.volumes.sum(), rel=1e-12)
+    assert kept_geometry(mesh, m, planes)["kept"]
+    # Without needles at the ring (a ring of squares), no cut.
+    P3 = P.copy()
+    P3[:, 2] *= 0.16  # rings 0.04 apart: the walls' triangles about 0.04 by 0.04
+    out = imp._cut_cells(mesh, cell, P3, F, pairs, 1, planes * 0.16, seeds, seed_region, 1.3, 28.0)
+    assert out[3] == 1
+    # Nor with flat needles (a thin slab, the ring straight above the slice's vertices:
+    # their short edges go up, the ring's are long).
+    P4 = P.copy()
+    P4[40:80] = P[:40] + [0, 0, 0.25]
+    P4[:, 2] *= 0.004
+    out = imp._cut_cells(mesh, cell, P4, F, pairs, 1, planes * 0.004, seeds, seed_region, 1.3, 28.0)
+    assert out[3] == 1

@@ -26,7 +26,9 @@ is given; run on the best candidates in turn, not on every one) is kept:
 2. **Re-mesh the cells** between the constraint facets, one cell at a time (the facets
    between cells are fixed, so the cells' meshes conform), on the surface of step 1 and,
    where it differs, on the one with every well-cornered side patch refined, also beside
-   a needle (each mesh is a candidate): Gmsh with the Netgen optimiser
+   a needle (each mesh is a candidate); a cell whose side facets have a ring of vertices
+   between the slices, with needles at it, is first cut there by a flat triangulated
+   facet (:func:`_cut_cells`: the tooth's pulp canals). Gmsh with the Netgen optimiser
    on the cell's fixed surfaces, taken as generated and after more passes of its tet
    optimiser, Netgen's and Relocate3D, the better of the two per cell; Gmsh runs in
    child processes (two side by side on big inputs), and a cell where it fails, crashes
@@ -1200,6 +1202,151 @@ def _edge_params(length: float, ha: float, hb: float) -> list[float]:
 
 
 # ---------------------------------------------------------------------------- step 2: volume
+#: A cell is cut at a height between the slices (:func:`_cut_cells`) where at least this
+#: fraction of its facets with an edge there are needles (shortest edge below a quarter
+#: of the next: a corner below about 14 degrees) with that edge the short one.
+_CUT_NEEDLES = 0.5
+
+
+def _cut_cells(mesh: TetMesh, cell: NDArray[np.int64], P: NDArray[np.float64], F: NDArray[np.int64],
+               pairs: NDArray[np.int64], ncell: int, planes: NDArray[np.float64], seeds: NDArray[np.float64],
+               seed_region: NDArray[np.int64], plane_factor: float, min_angle: float):  # noqa: ANN201
+    """Cells cut by flat facets at the heights between the slices where their side facets
+    have a closed ring of vertices and no facet crosses it (the reconstruction's rings
+    half-way between two slices: the tooth's pulp canals), where the facets at the ring
+    are needles (:data:`_CUT_NEEDLES`). The cut is the ring's polygon re-triangulated in
+    its plane (Triangle, as a slice plane); its faces lie inside one region, so they are
+    not kept and the mesh after keeps the geometry as before.
+
+    A needle facet bounds a good tet only with the fourth vertex near its short edge
+    (:func:`_facet_bound`); at a slice plane the plane's triangles put points there, at a
+    ring between the slices Gmsh put none (the demo tooth's two canal cells between 2.5
+    and 3.5, Gmsh optimised: 240 and 250 of 683 and 651 tets below 10 deg, min 3.48 and
+    3.89 deg; cut at the ring: 97 and 95 of 1274 and 1276, min 4.30 and 4.12 deg; the
+    whole tooth after improve: 1511 -> 693 tets below 10 deg, 1st percentile 9.68 ->
+    11.96 deg, min 3.68 either way (a canal cell with slice planes at both ends), tets
+    122,679 -> 150,292).
+
+    Returns ``P, F, pairs, ncell, seeds, seed_region, cell_volume, parent`` with the
+    pieces as new cells (``P`` then the cuts' inner points; the cell volumes from the
+    tets of ``mesh`` clipped at the cuts; ``parent``: the cell each piece is of)."""
+    from scipy.spatial import ConvexHull
+
+    cell_volume = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
+    if len(F) == 0:
+        return P, F, pairs, ncell, seeds, seed_region, cell_volume, np.arange(ncell)
+    z = P[:, 2]
+    fz = z[F]
+    zlo, zhi = fz.min(axis=1), fz.max(axis=1)
+    tri = P[F]
+    le = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # edges 01, 12, 20
+    ls = np.sort(le, axis=1)
+    # a needle, and which of its edges is the short one
+    short = np.where(ls[:, 0] < 0.25 * ls[:, 1], np.argmin(le, axis=1), -1)
+    tz = mesh.points[mesh.tets][:, :, 2]
+    new_p, new_f, new_pairs = [P], [], []
+    n_new = len(P)
+    pairs = pairs.copy()
+    seeds, seed_region = list(seeds), list(seed_region)
+    vol = list(cell_volume)
+    parent = list(range(ncell))
+    for c in range(ncell):
+        fc = np.flatnonzero((pairs == c).any(axis=1))
+        if len(fc) == 0:
+            continue
+        lo, hi = float(zlo[fc].min()), float(zhi[fc].max())
+        cand = np.unique(fz[fc])
+        cand = cand[(cand > lo) & (cand < hi)]
+        if len(planes):
+            cand = cand[np.min(np.abs(planes[:, None] - cand[None]), axis=0) > 1e-9 * max(hi - lo, 1e-300)]
+        # no facet crosses the height (#(zlo < z) - #(zhi <= z) + #flat at z = 0), none lies in it
+        flat = zlo[fc] == zhi[fc]
+        crossing = (np.searchsorted(np.sort(zlo[fc]), cand, "left") - np.searchsorted(np.sort(zhi[fc]), cand, "right")
+                    + np.isin(cand, zlo[fc][flat]))
+        cand = cand[(crossing == 0) & ~np.isin(cand, zlo[fc][flat])]
+        cuts = []
+        for zm in cand.tolist():
+            e = np.r_[F[fc][:, [0, 1]], F[fc][:, [1, 2]], F[fc][:, [2, 0]]]
+            on = (z[e[:, 0]] == zm) & (z[e[:, 1]] == zm)
+            at = np.tile(np.arange(len(fc)), 3)[on]
+            # needles whose short edge is on the ring (a contour sampled finer than the slice
+            # spacing: the canal); not the flat ones of a thin slab (their long edge is)
+            k_on = np.repeat(np.arange(3), len(fc))[on]
+            if len(at) == 0 or len(np.unique(at[short[fc[at]] == k_on])) < _CUT_NEEDLES * len(np.unique(at)):
+                continue
+            seg = np.unique(np.sort(e[on], axis=1), axis=0)
+            if len(seg) < 3 or (np.bincount(seg.ravel()) % 2 == 1).any():
+                continue  # not closed loops
+            cuts.append((zm, seg))
+        if not cuts:
+            continue
+        tcell = np.flatnonzero(cell == c)
+        levels = [lo] + [zm for zm, _ in cuts] + [hi]
+        thick = np.diff(levels)
+        ids = [c]
+        for k, (zm, seg) in enumerate(cuts):
+            vs = np.unique(seg)
+            loc = np.full(len(P), -1)
+            loc[vs] = np.arange(len(vs))
+            xy = P[vs, :2]
+            # as a slice plane's (and at most about _PLANE_TRIANGLES per ring vertex)
+            area = np.sqrt(3.0) / 4.0 * (plane_factor * float(min(thick[k], thick[k + 1]))) ** 2
+            area = max(area, float(np.prod(np.ptp(xy, axis=0))) / (_PLANE_TRIANGLES * len(xy)))
+            try:
+                v, t, _ = _refine_plane(xy, None, loc[seg], lambda c2, a=area: np.full(len(c2), a), min_angle)
+            except (MeshingError, RuntimeError, ValueError):
+                break
+            # keep the triangles inside the loops (even-odd)
+            cc = v[t].mean(axis=1)
+            a, b = xy[loc[seg[:, 0]]], xy[loc[seg[:, 1]]]
+            up = (a[None, :, 1] > cc[:, None, 1]) != (b[None, :, 1] > cc[:, None, 1])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                xc = a[None, :, 0] + (cc[:, None, 1] - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) \
+                    / (b[None, :, 1] - a[None, :, 1])
+            t = t[(up & (cc[:, None, 0] < xc)).sum(axis=1) % 2 == 1]
+            if len(t) == 0:
+                break
+            gid = np.r_[vs, n_new + np.arange(len(v) - len(xy))]
+            new_p.append(np.c_[v[len(xy):], np.full(len(v) - len(xy), zm)])
+            n_new += len(v) - len(xy)
+            nid = ncell + len(new_pairs)
+            new_f.append(gid[t])
+            new_pairs.append((ids[-1], nid))
+            ids.append(nid)
+            # the piece above the cut: its facets, its volume (the cell's tets clipped)
+            above = fc[zlo[fc] >= zm]
+            for side in (0, 1):
+                hit = above[pairs[above, side] == ids[-2]]
+                pairs[hit, side] = nid
+            p3 = mesh.points[mesh.tets[tcell]]
+            h = tz[tcell] - zm
+            below = np.where((h <= 0).all(axis=1), np.abs(mesh.volumes[tcell]), 0.0)
+            for i in np.flatnonzero((h < 0).any(axis=1) & (h > 0).any(axis=1)):
+                q = [p3[i, j] for j in range(4) if h[i, j] <= 0]
+                q += [p3[i, j] + (p3[i, l] - p3[i, j]) * (h[i, j] / (h[i, j] - h[i, l]))
+                      for j in range(4) for l in range(4) if h[i, j] < 0 < h[i, l]]
+                below[i] = ConvexHull(np.asarray(q)).volume
+            v_prev = vol[ids[-2]]
+            # the piece below this cut: the volume below it less the pieces below that
+            v_lower = float(below.sum()) - sum(vol[x] for x in ids[:-2])
+            vol.append(v_prev - v_lower)
+            vol[ids[-2]] = v_lower
+            # the pieces' seeds (TetGen's region points): just below and above the centre
+            # of the cut's largest triangle, inside the cell's section there
+            tri_c = v[t[np.argmax(np.abs(_cross2(v[t][:, 1] - v[t][:, 0], v[t][:, 2] - v[t][:, 0])))]]
+            dz = 1e-3 * float(min(thick[k], thick[k + 1]))
+            seeds[ids[-2]] = np.r_[tri_c.mean(axis=0), zm - dz]
+            seeds.append(np.r_[tri_c.mean(axis=0), zm + dz])
+            seed_region.append(seed_region[c])
+            parent.append(c)
+    if not new_pairs:
+        return P, F, pairs, ncell, np.asarray(seeds), np.asarray(seed_region), cell_volume, np.asarray(parent)
+    F2 = np.concatenate([F, *new_f]).astype(np.int64)
+    pairs2 = np.concatenate([pairs, np.repeat(np.asarray(new_pairs, np.int64), [len(f) for f in new_f], axis=0)])
+    return (np.concatenate(new_p), F2, np.sort(pairs2, axis=1), ncell + len(new_pairs),
+            np.asarray(seeds), np.asarray(seed_region), np.asarray(vol), np.asarray(parent))
+
+
 def _cell_seeds(mesh: TetMesh, cell: NDArray[np.int64], ncell: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """An interior point (the incentre of the best-shaped tet) and the region of each cell."""
     rr = tet_quality(mesh)["radius_ratio"]
@@ -2001,15 +2148,21 @@ def improve(
             np.minimum.at(hmin, cell, hc)
             maxvol = np.where(np.isfinite(hmin), hmin ** 3 / (6 * np.sqrt(2)), 0.0)
         which = "gmsh" if mesher == "auto" else mesher
-        cell_volume = np.bincount(cell, weights=np.abs(mesh.volumes), minlength=ncell)
         # The surface of step 1, and where it differs the one with every well-cornered
         # side patch refined (also beside needles): neither is better everywhere (y_split
         # min / 1% 15.2/24.2 and 18.0/25.9 deg; offset circles 16.2/20.1 and 14.8/20.1).
+        # Each with the cells cut at their needle rings (:func:`_cut_cells`).
         for name, (PP, FF, pp) in ((which, (P, F, pairs)), (which + "/patches", alt)):
             notes: list[str] = []
-            m2 = attempt(name, lambda PP=PP, FF=FF, pp=pp, notes=notes: _compact(*_mesh_cells(
-                PP, FF, pp, ncell, seeds, seed_region, cell_volume, size, maxvol, mesher,
-                radius_edge, min_dihedral, notes, workers), mesh.region_names))
+
+            def cells(PP=PP, FF=FF, pp=pp, notes=notes) -> TetMesh:
+                P2, F2, p2, n2, s2, r2, v2, parent = _cut_cells(mesh, cell, PP, FF, pp, ncell, planes, seeds,
+                                                                seed_region, plane_factor, 28.0)
+                return _compact(*_mesh_cells(P2, F2, p2, n2, s2, r2, v2, size,
+                                             None if maxvol is None else maxvol[parent], mesher,
+                                             radius_edge, min_dihedral, notes, workers), mesh.region_names)
+
+            m2 = attempt(name, cells)
             if notes:
                 steps[-1]["fallbacks"] = notes
             if m2 is not None:
