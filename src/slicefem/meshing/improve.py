@@ -1223,9 +1223,9 @@ def _cut_cells(mesh: TetMesh, cell: NDArray[np.int64], P: NDArray[np.float64], F
     ring between the slices Gmsh put none (the demo tooth's two canal cells between 2.5
     and 3.5, Gmsh optimised: 240 and 250 of 683 and 651 tets below 10 deg, min 3.48 and
     3.89 deg; cut at the ring: 97 and 95 of 1274 and 1276, min 4.30 and 4.12 deg; the
-    whole tooth after improve: 1511 -> 693 tets below 10 deg, 1st percentile 9.68 ->
+    whole tooth after improve: 1509 -> 693 tets below 10 deg, 1st percentile 9.68 ->
     11.96 deg, min 3.68 either way (a canal cell with slice planes at both ends), tets
-    122,679 -> 150,292).
+    122,667 -> 150,274; improve 97 -> 125 s).
 
     Returns ``P, F, pairs, ncell, seeds, seed_region, cell_volume, parent`` with the
     pieces as new cells (``P`` then the cuts' inner points; the cell volumes from the
