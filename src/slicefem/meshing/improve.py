@@ -1243,7 +1243,6 @@ def _cut_cells(mesh: TetMesh, cell: NDArray[np.int64], P: NDArray[np.float64], F
     ls = np.sort(le, axis=1)
     # a needle, and which of its edges is the short one
     short = np.where(ls[:, 0] < 0.25 * ls[:, 1], np.argmin(le, axis=1), -1)
-    tz = mesh.points[mesh.tets][:, :, 2]
     new_p, new_f, new_pairs = [P], [], []
     n_new = len(P)
     pairs = pairs.copy()
@@ -1264,15 +1263,21 @@ def _cut_cells(mesh: TetMesh, cell: NDArray[np.int64], P: NDArray[np.float64], F
         crossing = (np.searchsorted(np.sort(zlo[fc]), cand, "left") - np.searchsorted(np.sort(zhi[fc]), cand, "right")
                     + np.isin(cand, zlo[fc][flat]))
         cand = cand[(crossing == 0) & ~np.isin(cand, zlo[fc][flat])]
+        # the cell's facet edges (01, 12, 20), each with its facet, whether it is flat, and
+        # whether it is its needle's short edge: at a ring those are a contour sampled finer
+        # than the slice spacing (the canal), not the flat needles of a thin slab (their
+        # long edge is on the ring)
+        Fc = F[fc]
+        e = np.concatenate([Fc[:, [0, 1]], Fc[:, [1, 2]], Fc[:, [2, 0]]])
+        ez = z[e[:, 0]]
+        flat_e = ez == z[e[:, 1]]
+        e_facet = np.tile(np.arange(len(fc)), 3)
+        e_short = short[fc[e_facet]] == np.repeat(np.arange(3), len(fc))
         cuts = []
         for zm in cand.tolist():
-            e = np.r_[F[fc][:, [0, 1]], F[fc][:, [1, 2]], F[fc][:, [2, 0]]]
-            on = (z[e[:, 0]] == zm) & (z[e[:, 1]] == zm)
-            at = np.tile(np.arange(len(fc)), 3)[on]
-            # needles whose short edge is on the ring (a contour sampled finer than the slice
-            # spacing: the canal); not the flat ones of a thin slab (their long edge is)
-            k_on = np.repeat(np.arange(3), len(fc))[on]
-            if len(at) == 0 or len(np.unique(at[short[fc[at]] == k_on])) < _CUT_NEEDLES * len(np.unique(at)):
+            on = flat_e & (ez == zm)
+            at = e_facet[on]
+            if len(at) == 0 or len(np.unique(at[e_short[on]])) < _CUT_NEEDLES * len(np.unique(at)):
                 continue
             seg = np.unique(np.sort(e[on], axis=1), axis=0)
             if len(seg) < 3 or (np.bincount(seg.ravel()) % 2 == 1).any():
@@ -1281,6 +1286,7 @@ def _cut_cells(mesh: TetMesh, cell: NDArray[np.int64], P: NDArray[np.float64], F
         if not cuts:
             continue
         tcell = np.flatnonzero(cell == c)
+        p3 = mesh.points[mesh.tets[tcell]]
         levels = [lo] + [zm for zm, _ in cuts] + [hi]
         thick = np.diff(levels)
         ids = [c]
@@ -1318,8 +1324,7 @@ def _cut_cells(mesh: TetMesh, cell: NDArray[np.int64], P: NDArray[np.float64], F
             for side in (0, 1):
                 hit = above[pairs[above, side] == ids[-2]]
                 pairs[hit, side] = nid
-            p3 = mesh.points[mesh.tets[tcell]]
-            h = tz[tcell] - zm
+            h = p3[:, :, 2] - zm
             below = np.where((h <= 0).all(axis=1), np.abs(mesh.volumes[tcell]), 0.0)
             for i in np.flatnonzero((h < 0).any(axis=1) & (h > 0).any(axis=1)):
                 q = [p3[i, j] for j in range(4) if h[i, j] <= 0]
