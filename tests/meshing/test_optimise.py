@@ -10,7 +10,7 @@ import pytest
 from slicefem import phantoms
 from slicefem.cases import CASES
 from slicefem.mesh import TetMesh, check_mesh
-from slicefem.meshing._optimise import flip, optimise
+from slicefem.meshing._optimise import flip, optimise, refine, split_edges
 from slicefem.meshing.improve import constraint_faces, improve, kept_geometry, slice_planes
 from slicefem.meshing.quality import min_dihedral_arrays
 from slicefem.meshing.reconstruct import reconstruct
@@ -162,9 +162,10 @@ def test_improve_with_flips_passes_verify(build):
     mesh = reconstruct(stack).mesh
     out, rep = improve(mesh, stack)
     # Flips and smoothing from the best candidate beat every other one here (on either
-    # surface improve meshes: "gmsh" or "gmsh/patches").
+    # surface improve meshes: "gmsh" or "gmsh/patches"), with or without the edge splits.
     accepted = [s["name"] for s in rep.steps if s["accepted"]]
-    assert len(accepted) == 1 and accepted[0] in ("gmsh+flip", "gmsh/patches+flip"), accepted
+    assert len(accepted) == 1 and accepted[0] in (
+        "gmsh+flip", "gmsh/patches+flip", "gmsh+flip+split", "gmsh/patches+flip+split"), accepted
     others = [s for s in rep.steps if s.get("min_dihedral") is not None and not s["accepted"]]
     assert _stats(out)[0] >= max(s["min_dihedral"] for s in others) - 1e-9
     assert rep.verification["passed"] and rep.geometry["kept"]
@@ -208,3 +209,40 @@ def test_tail_placing_lifts_the_tail_and_never_lowers_a_moved_star(hand):
     assert kept_geometry(mesh, out, planes)["kept"]
     assert verify(out, stack).passed
 
+
+
+def test_edge_splits_raise_the_worst_angle_with_new_points_strictly_inside_a_cell(hand):
+    # From the flipped and smoothed hand mesh (worst 17.8 deg): vertices on the edges of
+    # the tets below 30 deg, placed. The kept faces are the same set, the new points lie
+    # between the slice planes and off the boundary, the old ones do not move.
+    mesh, stack, planes = hand
+    fixed, planar = imp._movable(mesh, mesh, planes)
+    base = optimise(mesh, constraint_faces(mesh, planes)[0], fixed, planar=planar)
+    kept = constraint_faces(base, planes)[0]
+    out, added = split_edges(base, kept, below=30.0)
+    assert added > 0 and out.n_points == base.n_points + added
+    assert out.n_tets > base.n_tets
+    np.testing.assert_array_equal(out.points[:base.n_points], base.points)
+    s0, s1 = _stats(base), _stats(out)
+    assert s1[0] > s0[0] + 1 and s1[1] > s0[1] + 1, (s0, s1)
+    assert _face_set(out, planes) == _face_set(base, planes)
+    new = out.points[base.n_points:]
+    assert (np.abs(new[:, 2][:, None] - planes[None, :]).min(axis=1) > 1e-6).all()
+    assert not np.isin(np.arange(base.n_points, out.n_points), _boundary(out)).any()
+    assert (out.volumes > 0).all()
+    v0, v1 = base.region_volumes(), out.region_volumes()
+    assert set(v0) == set(v1)
+    for k in v0:
+        assert v1[k] == pytest.approx(v0[k], rel=1e-12)
+    check_mesh(out)
+    assert kept_geometry(mesh, out, planes)["kept"]
+    assert verify(out, stack).passed
+    # With every face kept there is no edge to split.
+    same, none = split_edges(base, np.sort(base.tets[:, imp.TET_FACES].reshape(-1, 3), axis=1))
+    assert none == 0 and np.array_equal(same.tets, base.tets)
+    # refine: splits, then flips and smoothing, in cycles: not worse than one split round.
+    ref = refine(base, kept, fixed, planar=planar)  # optimise adds no points
+    s2 = _stats(ref)
+    assert s2[0] >= s1[0] - 1e-9 and s2[1] >= 25.0, s2
+    assert _face_set(ref, planes) == _face_set(base, planes)
+    assert kept_geometry(mesh, ref, planes)["kept"] and verify(ref, stack).passed

@@ -8,7 +8,11 @@ improvement", 2007), on the tets whose smallest dihedral angle is below a thresh
   polygon, the best one found by a dynamic programme over the polygon (3-2 flips are the
   case ``m = 3``, 4-4 flips ``m = 4``);
 - **2-3 face flips**: two tets sharing a face become three around the edge joining their
-  apexes.
+  apexes;
+- **edge splits** (:func:`split_edges`): a new vertex on an edge that lies on no kept
+  face, the tets around the edge halved, and the vertex then placed where the worst
+  angle of its star is largest. The vertex is strictly inside one cell (every edge in a
+  slice plane or on a boundary or interface is an edge of a kept face), so it is free.
 
 A move is applied only when the worst angle among the tets it touches gets strictly
 better, and every new tet is positive with ``6 V > 1e-10 L^3`` (``L`` its longest edge).
@@ -31,10 +35,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slicefem.mesh import TET_FACES, TetMesh
-from slicefem.meshing.improve import optimise_worst, smooth_interior
+from slicefem.meshing import _search
+from slicefem.meshing.improve import _PLACE_STEPS, optimise_worst, smooth_interior
 from slicefem.meshing.quality import min_dihedral_arrays
 
-__all__ = ["flip", "optimise"]
+__all__ = ["flip", "optimise", "refine", "split_edges"]
 
 _MAX_RING = 12  # the largest edge ring tried (DP tables are sized for it)
 
@@ -425,6 +430,116 @@ def flip(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 40.0, passes:
     return out, int(state[2])
 
 
+_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+#: Edge keys ``min * _KEY + max``: one base for every point count (splits add points).
+_KEY = np.int64(1) << 31
+
+
+def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, rounds: int = 4,
+                margin: float = 1e-6, n_dirs: int = 48, seed: int = 0) -> tuple[TetMesh, int]:
+    """Edge splits that raise the worst dihedral angle locally.
+
+    Each round takes the edges of the tets below ``below`` degrees that lie on no kept
+    face, worst ring first (the ring: the tets around the edge), as a set whose rings
+    share no tet. Each edge gets a vertex at its midpoint, every ring tet is halved, and
+    the vertex is placed by the direct search of
+    :func:`~slicefem.meshing.improve.optimise_worst` (its star: the halves). A split is
+    kept only where its star's worst angle ends above the ring's worst before; an edge
+    whose split was refused is not tried again in this call.
+
+    The new vertices lie strictly inside one cell: an edge in a slice plane, on the
+    boundary or on an interface is an edge of a kept face (no tet straddles a plane),
+    and the ring's tets are joined through faces that contain the edge, so they are of
+    one region. The kept faces are the same set after.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Positive tets.
+    kept : (f, 3) int
+        Faces whose edges are not split (:func:`slicefem.meshing.improve.constraint_faces`).
+    below : float, default: 30
+        Only the edges of tets below this (degrees) are tried.
+    rounds : int, default: 4
+        Rounds at most (stops early when one keeps no split).
+    margin : float, default: 1e-6
+        A split is kept when its star's worst angle ends more than this (degrees) above
+        the ring's worst before.
+
+    Returns
+    -------
+    (TetMesh, int)
+        The mesh (old points first, then the new ones, free to move; regions carried; no
+        cell data) and the number of points added.
+    """
+    pts, tets = mesh.points, mesh.tets
+    reg = np.asarray(mesh.region)
+    kept = np.asarray(kept, np.int64).reshape(-1, 3)
+    ekey = lambda a, b: np.minimum(a, b) * _KEY + np.maximum(a, b)  # noqa: E731
+    kept_e = np.unique(ekey(kept[:, [0, 1, 2]], kept[:, [1, 2, 0]]))
+    rng = np.random.default_rng(seed)
+    dirs = rng.normal(size=(n_dirs, 3))
+    dirs = np.r_[dirs / np.linalg.norm(dirs, axis=1)[:, None], np.eye(3), -np.eye(3)]
+    refused = np.zeros(0, np.int64)
+    n0 = len(pts)
+    for _ in range(rounds):
+        d = min_dihedral_arrays(pts, tets)[0]
+        bad = d < below
+        if not bad.any():
+            break
+        keys = ekey(tets[:, _TET_EDGES[:, 0]], tets[:, _TET_EDGES[:, 1]])  # (t, 6)
+        cand = np.unique(keys[bad])
+        cand = cand[~np.isin(cand, kept_e) & ~np.isin(cand, refused)]
+        if len(cand) == 0:
+            break
+        flat = keys.ravel()
+        hit = np.flatnonzero(np.isin(flat, cand))
+        hit = hit[np.argsort(flat[hit], kind="stable")]
+        ring_t = hit // 6  # the rings, candidate by candidate (cand is sorted)
+        starts = np.searchsorted(flat[hit], np.r_[cand, np.iinfo(np.int64).max])
+        worst = np.minimum.reduceat(d[ring_t], starts[:-1])
+        order = np.argsort(worst, kind="stable")
+        sel = _search.independent_set(order, starts, ring_t, len(tets))
+        cnt = starts[sel + 1] - starts[sel]
+        owner = np.repeat(np.arange(len(sel)), cnt)
+        rt = ring_t[np.repeat(starts[sel], cnt) + np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)]
+        a, b = cand[sel] // _KEY, cand[sel] % _KEY
+        n = len(pts)
+        mid = n + owner
+        t = tets[rt]
+        halves = np.concatenate([np.where(t == a[owner, None], mid[:, None], t),
+                                 np.where(t == b[owner, None], mid[:, None], t)])
+        h_owner = np.r_[owner, owner]
+        P = np.r_[pts, 0.5 * (pts[a] + pts[b])]
+        order_h = np.argsort(h_owner, kind="stable")
+        off = np.r_[0, np.cumsum(2 * cnt)]
+        q = np.full(len(sel), np.inf)
+        np.minimum.at(q, h_owner, min_dihedral_arrays(P, halves)[0])
+        el = np.linalg.norm(P[halves[:, 0]] - P[halves[:, 1]], axis=1)
+        hv = np.bincount(h_owner, weights=el, minlength=len(sel)) / (2 * cnt)
+        vs = n + np.arange(len(sel))
+        P[vs] = _search.place(P, np.r_[tets, halves], len(tets) + order_h, off, vs, hv, dirs,
+                              _PLACE_STEPS, np.zeros(len(sel), bool), q, np.zeros(len(sel)), 0.0)
+        q_after = np.full(len(sel), np.inf)
+        np.minimum.at(q_after, h_owner, min_dihedral_arrays(P, halves)[0])
+        ok = q_after > worst[sel] + margin
+        refused = np.r_[refused, cand[sel[~ok]]]
+        if not ok.any():
+            break
+        renum = np.full(len(sel), -1)
+        renum[ok] = n + np.arange(int(ok.sum()))
+        drop = np.zeros(len(tets), bool)
+        drop[rt[ok[owner]]] = True
+        keep_h = ok[h_owner]
+        new_t = halves[keep_h]
+        new_t = np.where(new_t >= n, renum[np.maximum(new_t - n, 0)], new_t)
+        tets = np.r_[tets[~drop], new_t]
+        reg = np.r_[reg[~drop], reg[np.r_[rt, rt]][keep_h]]
+        pts = np.r_[pts, P[vs[ok]]]
+    out = TetMesh(pts, tets, reg, mesh.region_names)
+    return out, len(pts) - n0
+
+
 def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
              planar: NDArray[np.bool_] | None = None, rounds: int = 4, below: float = 40.0,
              sweeps: int = 2, tail: float = 30.0) -> TetMesh:
@@ -488,6 +603,36 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
         m = optimise_worst(m, fixed, planar=planar, rounds=rounds, below=tail, target=tail)
         s = stats(m)
         if not (s[0] >= best[0] - 1e-9 and s[1] > best[1] + 1e-9):
+            break
+        cur, best = m, s
+    return cur
+
+
+def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
+           planar: NDArray[np.bool_] | None = None, below: float = 25.0, cycles: int = 2,
+           rounds: int = 4) -> TetMesh:
+    """Cycles of :func:`split_edges` (edges of the tets below ``below`` degrees) and
+    :func:`optimise` on the result, while a cycle raises the worst dihedral angle or,
+    with the worst not lower, its 1st percentile. The new points are free (``fixed``,
+    ``planar`` false); the kept faces are untouched (:func:`split_edges`).
+
+    Returns the best mesh of the cycles (``mesh`` itself when none gained).
+    """
+    def stats(m: TetMesh) -> tuple[float, float]:
+        d = min_dihedral_arrays(m.points, m.tets)[0]
+        return float(d.min()), float(np.percentile(d, 1))
+
+    planar = np.zeros(mesh.n_points, bool) if planar is None else planar
+    cur, best = mesh, stats(mesh)
+    for _ in range(cycles):
+        m, added = split_edges(cur, kept, below=below)
+        if not added:
+            break
+        fixed = np.r_[fixed, np.zeros(added, bool)]
+        planar = np.r_[planar, np.zeros(added, bool)]
+        m = optimise(m, kept, fixed, planar=planar, rounds=rounds)
+        s = stats(m)
+        if not (s[0] > best[0] + 1e-9 or (s[0] >= best[0] - 1e-9 and s[1] > best[1] + 1e-9)):
             break
         cur, best = m, s
     return cur

@@ -45,6 +45,12 @@ is given; run on the best candidates in turn, not on every one) is kept:
    slice-plane facets slide in their plane. Then the tail: the vertices of every tet
    below 30 deg placed again, a move kept where the star's worst angle does not fall and
    its shortfall below 30 deg shrinks, with flips between, while the 1st percentile rises.
+4. **Edge splits** on the chosen candidate (:func:`slicefem.meshing._optimise.refine`):
+   the edges of the tets below 30 deg that lie on no kept face get a vertex, placed where
+   its star's worst angle is largest (a split kept only where that beats the ring's worst
+   before), then step 3's flips and smoothing again; two cycles at most. The new points
+   lie strictly inside a cell. The result replaces the candidate when its worst angle is
+   not lower, it scores higher and it passes the same checks and the verification.
 
 The boundary's own triangles limit what any tet touching them can reach: a needle
 boundary triangle (contours sampled much finer than the slice spacing) forces a poor tet.
@@ -2014,7 +2020,8 @@ def improve(
     size : float, str or SizeField, optional
         Wanted edge length (see :func:`slicefem.meshing.sizing.parse_size`).
     max_steps : int, default: 4
-        Smoothing sweeps of the last step (0: none).
+        Rounds of placing, flips and smoothing in steps 3 and 4, or the sweeps of plain
+        smoothing where no cell mesh came out (0: none of these).
     mesher : {"auto", "gmsh", "hxt", "tetgen"}, default: "auto"
         The volume mesher of step 2, per cell: Gmsh Delaunay with the Netgen optimiser
         (``"auto"``, ``"gmsh"``), Gmsh HXT, each with TetGen for the cells it fails on, or
@@ -2199,6 +2206,25 @@ def improve(
             entry.update(accepted=True, reason="best")
         elif entry["reason"] == "ok":
             entry["reason"] = "not the best" if best_entry is not None else "not better than the input"
+    if max_steps > 0 and best_entry is not None:
+        # Step 4: edge splits with the new points placed, then flips and smoothing again,
+        # on the chosen mesh only (see :func:`slicefem.meshing._optimise.refine`).
+        base = current
+        fixed, planar = _movable(mesh, base, planes)
+        refine = importlib.import_module("slicefem.meshing._optimise").refine
+        sp = attempt(f"{best_entry['name']}+split", lambda: refine(base, constraint_faces(base, planes)[0], fixed,
+                                             planar=planar, below=30.0, cycles=2, rounds=max_steps))
+        if sp is not None and sp is not base and steps[-1]["min_dihedral"] >= best_entry["min_dihedral"] - 1e-9 \
+                and score(steps[-1]) > score(best_entry) + 1e-12:
+            ok, why, _ = check(sp)
+            if ok:
+                best_entry.update(accepted=False, reason="split after")
+                current, best_entry = sp, steps[-1]
+                best_entry.update(accepted=True, reason="best")
+            else:
+                steps[-1]["reason"] = why[:300]
+        elif sp is not None:
+            steps[-1]["reason"] = "no gain"
 
     ok, why, g = check(current)
     verification = None
