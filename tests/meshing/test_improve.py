@@ -499,6 +499,17 @@ def test_tolerance_needs_stack():
 
     with pytest.raises(InputError, match="tolerance needs"):
         improve(mesh, tolerance=0.01)
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="growth must be"):
+            improve(mesh, growth=bad)
+
+
+def test_growth_zero_means_no_edge_splits():
+    mesh, stack = extruded()
+    runs = {g: improve(mesh, stack, growth=g)[1] for g in (0.5, 0.0)}
+    split = {g: [s["name"] for s in r.steps if s["name"].endswith("+split")] for g, r in runs.items()}
+    assert len(split[0.5]) == 1 and split[0.0] == [], split
+    assert all(r.verification["passed"] for r in runs.values())
 
 
 # ---------------------------------------------------------------------------- CLI

@@ -246,3 +246,10 @@ def test_edge_splits_raise_the_worst_angle_with_new_points_strictly_inside_a_cel
     assert s2[0] >= s1[0] - 1e-9 and s2[1] >= 25.0, s2
     assert _face_set(ref, planes) == _face_set(base, planes)
     assert kept_geometry(mesh, ref, planes)["kept"] and verify(ref, stack).passed
+    # A tet budget: the worst rings split first, never more tets added than allowed.
+    few, n_few = split_edges(base, kept, below=30.0, max_new=60)
+    assert 0 < n_few < added and 0 < few.n_tets - base.n_tets <= 60
+    assert _stats(few)[0] >= s0[0]
+    capped = refine(base, kept, fixed, planar=planar, growth=0.1)
+    assert base.n_tets < capped.n_tets < ref.n_tets and _stats(capped)[0] > s0[0] + 1
+    assert capped.n_tets <= 1.15 * base.n_tets  # 10 % from the splits, the rest flips

@@ -53,6 +53,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="volume mesher between the kept facets (default auto)")
     p.add_argument("--smooth", type=int, default=4, metavar="N",
                    help="smoothing sweeps (default 4, 0: none)")
+    p.add_argument("--growth", type=float, default=0.5, metavar="G",
+                   help="edge splits may add at most this fraction of the tets (default 0.5, "
+                   "0: no splits)")
     p.add_argument("--report", metavar="R.json", help="write the full report as JSON")
     p.add_argument("--histogram", metavar="PNG", help="write quality histograms before/after")
     p.add_argument("--no-patches", action="store_true", help="do not write boundary patches")
@@ -79,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     bar = _progress()
     try:
         out, rep = improve(mesh, stack, min_dihedral=args.min_dihedral, tolerance=args.tolerance,
-                           size=args.size, max_steps=args.smooth, mesher=args.mesher,
+                           size=args.size, max_steps=args.smooth, growth=args.growth, mesher=args.mesher,
                            progress=bar)
     finally:
         bar.close()

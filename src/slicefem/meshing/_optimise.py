@@ -436,7 +436,8 @@ _KEY = np.int64(1) << 31
 
 
 def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, rounds: int = 4,
-                margin: float = 1e-6, n_dirs: int = 48, seed: int = 0) -> tuple[TetMesh, int]:
+                margin: float = 1e-6, max_new: int | None = None, n_dirs: int = 48,
+                seed: int = 0) -> tuple[TetMesh, int]:
     """Edge splits that raise the worst dihedral angle locally.
 
     Each round takes the edges of the tets below ``below`` degrees that lie on no kept
@@ -465,6 +466,9 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
     margin : float, default: 1e-6
         A split is kept when its star's worst angle ends more than this (degrees) above
         the ring's worst before.
+    max_new : int, optional
+        At most this many tets added in all (a split adds as many as its ring has), the
+        worst rings first; no limit by default.
 
     Returns
     -------
@@ -499,8 +503,13 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
         starts = np.searchsorted(flat[hit], np.r_[cand, np.iinfo(np.int64).max])
         worst = np.minimum.reduceat(d[ring_t], starts[:-1])
         order = np.argsort(worst, kind="stable")
-        sel = _search.independent_set(order, starts, ring_t, len(tets))
+        sel = _search.independent_set(order, starts, ring_t, len(tets))  # worst first
         cnt = starts[sel + 1] - starts[sel]
+        if max_new is not None:
+            room = np.cumsum(cnt) <= max_new - (len(tets) - len(mesh.tets))
+            sel, cnt = sel[room], cnt[room]
+            if len(sel) == 0:
+                break
         owner = np.repeat(np.arange(len(sel)), cnt)
         rt = ring_t[np.repeat(starts[sel], cnt) + np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)]
         a, b = cand[sel] // _KEY, cand[sel] % _KEY
@@ -610,11 +619,13 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
 
 def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
            planar: NDArray[np.bool_] | None = None, below: float = 25.0, cycles: int = 2,
-           rounds: int = 4) -> TetMesh:
+           rounds: int = 4, growth: float | None = None) -> TetMesh:
     """Cycles of :func:`split_edges` (edges of the tets below ``below`` degrees) and
     :func:`optimise` on the result, while a cycle raises the worst dihedral angle or,
     with the worst not lower, its 1st percentile. The new points are free (``fixed``,
-    ``planar`` false); the kept faces are untouched (:func:`split_edges`).
+    ``planar`` false); the kept faces are untouched (:func:`split_edges`). ``growth``
+    caps the tets the splits add over all cycles at that fraction of ``mesh``'s count
+    (the worst rings split first; the flips after change the count a little either way).
 
     Returns the best mesh of the cycles (``mesh`` itself when none gained).
     """
@@ -624,8 +635,13 @@ def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
 
     planar = np.zeros(mesh.n_points, bool) if planar is None else planar
     cur, best = mesh, stats(mesh)
+    budget = None if growth is None else int(growth * mesh.n_tets)
     for _ in range(cycles):
-        m, added = split_edges(cur, kept, below=below)
+        if budget is not None and budget <= 0:
+            break
+        m, added = split_edges(cur, kept, below=below, max_new=budget)
+        if budget is not None:
+            budget -= m.n_tets - cur.n_tets
         if not added:
             break
         fixed = np.r_[fixed, np.zeros(added, bool)]

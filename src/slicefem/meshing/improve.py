@@ -48,7 +48,8 @@ is given; run on the best candidates in turn, not on every one) is kept:
 4. **Edge splits** on the chosen candidate (:func:`slicefem.meshing._optimise.refine`):
    the edges of the tets below 30 deg that lie on no kept face get a vertex, placed where
    its star's worst angle is largest (a split kept only where that beats the ring's worst
-   before), then step 3's flips and smoothing again; two cycles at most. The new points
+   before), then step 3's flips and smoothing again; two cycles at most, and at most
+   ``growth`` (default half) of the candidate's tets added, worst rings first. The new points
    lie strictly inside a cell. The result replaces the candidate when its worst angle is
    not lower, it scores higher and it passes the same checks and the verification.
 
@@ -1994,6 +1995,7 @@ def improve(
     tolerance: float | None = None,
     size: float | str | SizeField | None = None,
     max_steps: int = 4,
+    growth: float = 0.5,
     mesher: str = "auto",
     radius_edge: float = 1.3,
     plane_factor: float = 1.3,
@@ -2022,6 +2024,11 @@ def improve(
     max_steps : int, default: 4
         Rounds of placing, flips and smoothing in steps 3 and 4, or the sweeps of plain
         smoothing where no cell mesh came out (0: none of these).
+    growth : float, default: 0.5
+        Step 4's edge splits may add at most this fraction of the candidate's tets (net,
+        the worst rings first; 0: no splits). Past about half, on the demo tooth, the
+        added tets mostly dilute the percentiles: the count of tets below 25 deg stops
+        falling while the mesh keeps growing.
     mesher : {"auto", "gmsh", "hxt", "tetgen"}, default: "auto"
         The volume mesher of step 2, per cell: Gmsh Delaunay with the Netgen optimiser
         (``"auto"``, ``"gmsh"``), Gmsh HXT, each with TetGen for the cells it fails on, or
@@ -2046,11 +2053,13 @@ def improve(
     ------
     InputError
         If ``tolerance`` is given without ``stack`` or is not a positive finite
-        distance, or ``mesher`` is unknown.
+        distance, ``growth`` is not a finite number >= 0, or ``mesher`` is unknown.
     """
     t_start = time.perf_counter()
     if mesher not in ("auto", "gmsh", "hxt", "tetgen"):
         raise InputError(f"mesher must be 'auto', 'gmsh', 'hxt' or 'tetgen'; got {mesher!r}")
+    if not (np.isfinite(growth) and growth >= 0):
+        raise InputError(f"growth must be a finite fraction >= 0; got {growth!r}")
     names = {v: k for k, v in mesh.region_names.items()}
     size = parse_size(size, names)
     deviation = resampling = None
@@ -2206,14 +2215,15 @@ def improve(
             entry.update(accepted=True, reason="best")
         elif entry["reason"] == "ok":
             entry["reason"] = "not the best" if best_entry is not None else "not better than the input"
-    if max_steps > 0 and best_entry is not None:
+    if max_steps > 0 and growth > 0 and best_entry is not None:
         # Step 4: edge splits with the new points placed, then flips and smoothing again,
         # on the chosen mesh only (see :func:`slicefem.meshing._optimise.refine`).
         base = current
         fixed, planar = _movable(mesh, base, planes)
         refine = importlib.import_module("slicefem.meshing._optimise").refine
         sp = attempt(f"{best_entry['name']}+split", lambda: refine(base, constraint_faces(base, planes)[0], fixed,
-                                             planar=planar, below=30.0, cycles=2, rounds=max_steps))
+                                             planar=planar, below=30.0, cycles=2, rounds=max_steps,
+                                             growth=growth))
         if sp is not None and sp is not base and steps[-1]["min_dihedral"] >= best_entry["min_dihedral"] - 1e-9 \
                 and score(steps[-1]) > score(best_entry) + 1e-12:
             ok, why, _ = check(sp)
