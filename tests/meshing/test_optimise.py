@@ -12,7 +12,7 @@ from slicefem.cases import CASES
 from slicefem.mesh import TetMesh, check_mesh
 from slicefem.meshing._optimise import flip, optimise, refine, split_edges
 from slicefem.meshing.improve import constraint_faces, improve, kept_geometry, slice_planes
-from slicefem.meshing.quality import min_dihedral_arrays
+from slicefem.meshing.quality import min_dihedral_arrays, tet_quality_arrays
 from slicefem.meshing.reconstruct import reconstruct
 from slicefem.meshing.verify import verify
 
@@ -253,3 +253,15 @@ def test_edge_splits_raise_the_worst_angle_with_new_points_strictly_inside_a_cel
     capped = refine(base, kept, fixed, planar=planar, growth=0.1)
     assert base.n_tets < capped.n_tets < ref.n_tets and _stats(capped)[0] > s0[0] + 1
     assert capped.n_tets <= 1.15 * base.n_tets  # 10 % from the splits, the rest flips
+    # Angles alone would take needles: the worst radius ratio never ends below both the
+    # floor (0.1 by default) and where it was. Here it starts at 0.23; angles alone take
+    # it to 0.115, so a floor of 0.2 binds (fewer splits are kept).
+    rr = lambda m: tet_quality_arrays(m.points, m.tets)["radius_ratio"].min()  # noqa: E731
+    assert rr(base) > 0.2
+    for m in (out, ref, few, capped):
+        assert rr(m) >= min(rr(base), 0.1), (rr(base), rr(m))
+    loose = split_edges(base, kept, below=30.0, rr_floor=0.0)[0]
+    strict, n_strict = split_edges(base, kept, below=30.0, rr_floor=0.2)
+    assert rr(loose) < 0.2 <= rr(strict) and 0 < n_strict < loose.n_points - base.n_points
+    strict_ref = refine(base, kept, fixed, planar=planar, rr_floor=0.2)
+    assert rr(strict_ref) >= 0.2 and _stats(strict_ref)[1] > s0[1] + 1

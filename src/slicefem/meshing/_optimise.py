@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from slicefem.mesh import TET_FACES, TetMesh
 from slicefem.meshing import _search
 from slicefem.meshing.improve import _PLACE_STEPS, optimise_worst, smooth_interior
-from slicefem.meshing.quality import min_dihedral_arrays
+from slicefem.meshing.quality import min_dihedral_arrays, tet_quality_arrays
 
 __all__ = ["flip", "optimise", "refine", "split_edges"]
 
@@ -436,8 +436,8 @@ _KEY = np.int64(1) << 31
 
 
 def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, rounds: int = 4,
-                margin: float = 1e-6, max_new: int | None = None, n_dirs: int = 48,
-                seed: int = 0) -> tuple[TetMesh, int]:
+                margin: float = 1e-6, max_new: int | None = None, rr_floor: float = 0.1,
+                n_dirs: int = 48, seed: int = 0) -> tuple[TetMesh, int]:
     """Edge splits that raise the worst dihedral angle locally.
 
     Each round takes the edges of the tets below ``below`` degrees that lie on no kept
@@ -469,6 +469,10 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
     max_new : int, optional
         At most this many tets added in all (a split adds as many as its ring has), the
         worst rings first; no limit by default.
+    rr_floor : float, default: 0.1
+        The dihedral angles alone would take needles (good angles, a poor radius ratio):
+        a split is also refused where its star's worst radius ratio ends below both this
+        and the ring's worst before.
 
     Returns
     -------
@@ -531,7 +535,11 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
                               _PLACE_STEPS, np.zeros(len(sel), bool), q, np.zeros(len(sel)), 0.0)
         q_after = np.full(len(sel), np.inf)
         np.minimum.at(q_after, h_owner, min_dihedral_arrays(P, halves)[0])
-        ok = q_after > worst[sel] + margin
+        rr = np.full(len(sel), np.inf)
+        np.minimum.at(rr, owner, tet_quality_arrays(pts, t)["radius_ratio"])
+        rr_after = np.full(len(sel), np.inf)
+        np.minimum.at(rr_after, h_owner, tet_quality_arrays(P, halves)["radius_ratio"])
+        ok = (q_after > worst[sel] + margin) & (rr_after >= np.minimum(rr, rr_floor))
         refused = np.r_[refused, cand[sel[~ok]]]
         if not ok.any():
             break
@@ -619,7 +627,7 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
 
 def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
            planar: NDArray[np.bool_] | None = None, below: float = 25.0, cycles: int = 2,
-           rounds: int = 4, growth: float | None = None) -> TetMesh:
+           rounds: int = 4, growth: float | None = None, rr_floor: float = 0.1) -> TetMesh:
     """Cycles of :func:`split_edges` (edges of the tets below ``below`` degrees) and
     :func:`optimise` on the result, while a cycle raises the worst dihedral angle or,
     with the worst not lower, its 1st percentile. The new points are free (``fixed``,
@@ -627,28 +635,39 @@ def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
     caps the tets the splits add over all cycles at that fraction of ``mesh``'s count
     (the worst rings split first; the flips after change the count a little either way).
 
+    The flips and smoothing seek dihedral angles only and can leave needles: where they
+    take the worst radius ratio below both ``rr_floor`` and ``mesh``'s worst, the cycle
+    keeps the splits without them (the splits themselves guard it, :func:`split_edges`).
+
     Returns the best mesh of the cycles (``mesh`` itself when none gained).
     """
-    def stats(m: TetMesh) -> tuple[float, float]:
-        d = min_dihedral_arrays(m.points, m.tets)[0]
-        return float(d.min()), float(np.percentile(d, 1))
+    def stats(m: TetMesh) -> tuple[float, float, float]:
+        q = tet_quality_arrays(m.points, m.tets)
+        d = q["min_dihedral"]
+        return float(d.min()), float(np.percentile(d, 1)), float(q["radius_ratio"].min())
+
+    def better(s: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
+        return s[2] >= floor and (s[0] > b[0] + 1e-9 or (s[0] >= b[0] - 1e-9 and s[1] > b[1] + 1e-9))
 
     planar = np.zeros(mesh.n_points, bool) if planar is None else planar
     cur, best = mesh, stats(mesh)
+    floor = min(best[2], rr_floor)
     budget = None if growth is None else int(growth * mesh.n_tets)
     for _ in range(cycles):
         if budget is not None and budget <= 0:
             break
-        m, added = split_edges(cur, kept, below=below, max_new=budget)
+        split, added = split_edges(cur, kept, below=below, max_new=budget, rr_floor=rr_floor)
         if budget is not None:
-            budget -= m.n_tets - cur.n_tets
+            budget -= split.n_tets - cur.n_tets
         if not added:
             break
         fixed = np.r_[fixed, np.zeros(added, bool)]
         planar = np.r_[planar, np.zeros(added, bool)]
-        m = optimise(m, kept, fixed, planar=planar, rounds=rounds)
+        m = optimise(split, kept, fixed, planar=planar, rounds=rounds)
         s = stats(m)
-        if not (s[0] > best[0] + 1e-9 or (s[0] >= best[0] - 1e-9 and s[1] > best[1] + 1e-9)):
+        if s[2] < floor:
+            m, s = split, stats(split)
+        if not better(s, best):
             break
         cur, best = m, s
     return cur
