@@ -48,8 +48,10 @@ is given; run on the best candidates in turn, not on every one) is kept:
 4. **Edge splits** on the chosen candidate (:func:`slicefem.meshing._optimise.refine`):
    the edges of the tets below 30 deg that lie on no kept face get a vertex, placed where
    its star's worst angle is largest (a split kept only where that beats the ring's worst
-   before), then step 3's flips and smoothing again; two cycles at most, and at most
-   ``growth`` (default half) of the candidate's tets added, worst rings first. The new points
+   before and the worst radius ratio stays at least the ring's, or 0.1), then step 3's
+   flips and smoothing again (dropped for the cycle where they take the radius ratio below
+   that floor); two cycles at most, and at most ``growth`` (default half) of the
+   candidate's tets added, worst rings first. The new points
    lie strictly inside a cell. The result replaces the candidate when its worst angle is
    not lower, it scores higher and it passes the same checks and the verification.
 
@@ -2025,10 +2027,11 @@ def improve(
         Rounds of placing, flips and smoothing in steps 3 and 4, or the sweeps of plain
         smoothing where no cell mesh came out (0: none of these).
     growth : float, default: 0.5
-        Step 4's edge splits may add at most this fraction of the candidate's tets (net,
-        the worst rings first; 0: no splits). Past about half, on the demo tooth, the
-        added tets mostly dilute the percentiles: the count of tets below 25 deg stops
-        falling while the mesh keeps growing.
+        Step 4's edge splits may add at most this fraction of the candidate's tets (the
+        worst rings first; 0: no splits). On the demo tooth (session 14) 0.5 took
+        150,274 tets to 211,425 and those below 25 deg from 12,682 to 8,310; with no
+        cap and no radius-ratio floor the mesh doubled and that count did not fall (the
+        1st percentile rose only because the added tets dilute it).
     mesher : {"auto", "gmsh", "hxt", "tetgen"}, default: "auto"
         The volume mesher of step 2, per cell: Gmsh Delaunay with the Netgen optimiser
         (``"auto"``, ``"gmsh"``), Gmsh HXT, each with TetGen for the cells it fails on, or
