@@ -10,7 +10,7 @@ import pytest
 from slicefem import phantoms
 from slicefem.cases import CASES
 from slicefem.mesh import TetMesh, check_mesh
-from slicefem.meshing._optimise import flip, optimise, refine, split_edges
+from slicefem.meshing._optimise import _unneedle, flip, optimise, refine, split_edges
 from slicefem.meshing.improve import constraint_faces, improve, kept_geometry, slice_planes
 from slicefem.meshing.quality import min_dihedral_arrays, tet_quality_arrays
 from slicefem.meshing.reconstruct import reconstruct
@@ -265,3 +265,15 @@ def test_edge_splits_raise_the_worst_angle_with_new_points_strictly_inside_a_cel
     assert rr(loose) < 0.2 <= rr(strict) and 0 < n_strict < loose.n_points - base.n_points
     strict_ref = refine(base, kept, fixed, planar=planar, rr_floor=0.2)
     assert rr(strict_ref) >= 0.2 and _stats(strict_ref)[1] > s0[1] + 1
+    # The flips and smoothing after those splits make needles again; moving their moved
+    # vertices back to where the splits put them removes them and keeps the flips.
+    # (refine's default: the edges of the tets below 25 deg)
+    strict, grown = split_edges(base, kept, below=25.0, rr_floor=0.2)
+    opt = optimise(strict, kept, np.r_[fixed, np.zeros(grown, bool)],
+                   planar=np.r_[planar, np.zeros(grown, bool)])
+    assert rr(opt) < 0.2
+    back = _unneedle(opt, strict, 0.2)
+    assert back is not None and rr(back) >= 0.2 and (back.volumes > 0).all()
+    np.testing.assert_array_equal(back.tets, opt.tets)
+    moved = (back.points != opt.points).any(axis=1)
+    assert moved.any() and np.array_equal(back.points[moved], strict.points[moved])

@@ -625,6 +625,27 @@ def optimise(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *
     return cur
 
 
+def _unneedle(m: TetMesh, ref: TetMesh, floor: float, tries: int = 6) -> TetMesh | None:
+    """``m`` with the moved vertices of its tets of radius ratio below ``floor`` put
+    back where they are in ``ref`` (same points, other tets: flips in between), again
+    while that leaves such tets, ``tries`` times at most. None where some remain with no
+    moved vertex, or a tet is not positive."""
+    if m.n_points != ref.n_points:
+        return None
+    P = m.points.copy()
+    for _ in range(tries):
+        bad = tet_quality_arrays(P, m.tets)["radius_ratio"] < floor
+        if not bad.any():
+            out = TetMesh(P, m.tets, m.region, m.region_names)
+            return out if (out.volumes > 0).all() else None
+        vs = np.unique(m.tets[bad])
+        vs = vs[(P[vs] != ref.points[vs]).any(axis=1)]
+        if len(vs) == 0:
+            return None
+        P[vs] = ref.points[vs]
+    return None
+
+
 def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
            planar: NDArray[np.bool_] | None = None, below: float = 25.0, cycles: int = 2,
            rounds: int = 4, growth: float | None = None, rr_floor: float = 0.1) -> TetMesh:
@@ -636,8 +657,10 @@ def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
     (the worst rings split first; the flips after change the count a little either way).
 
     The flips and smoothing seek dihedral angles only and can leave needles: where they
-    take the worst radius ratio below both ``rr_floor`` and ``mesh``'s worst, the cycle
-    keeps the splits without them (the splits themselves guard it, :func:`split_edges`).
+    take the worst radius ratio below both ``rr_floor`` and ``mesh``'s worst, the vertices
+    of the needles that moved go back to where the splits put them (:func:`_unneedle`),
+    and the cycle keeps that or, where it is not better or the needles came from flips,
+    the splits alone (they guard the radius ratio themselves, :func:`split_edges`).
 
     Returns the best mesh of the cycles (``mesh`` itself when none gained).
     """
@@ -666,7 +689,10 @@ def refine(mesh: TetMesh, kept: NDArray[np.int64], fixed: NDArray[np.bool_], *,
         m = optimise(split, kept, fixed, planar=planar, rounds=rounds)
         s = stats(m)
         if s[2] < floor:
+            back = _unneedle(m, split, floor)
             m, s = split, stats(split)
+            if back is not None and better(sb := stats(back), s):
+                m, s = back, sb
         if not better(s, best):
             break
         cur, best = m, s
