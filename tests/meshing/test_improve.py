@@ -548,6 +548,10 @@ def test_cli_improve_bad_input(tmp_path, capsys):
     assert "--tolerance needs --contours" in capsys.readouterr().err
     assert main(["improve", str(tmp_path / "missing.vtu"), "-o", str(tmp_path / "o.vtu")]) == 2
     assert not (tmp_path / "o.vtu").exists()
+    assert main(["improve", str(tmp_path / "raw.vtu"), "-o", str(tmp_path / "o.vtu"),
+                 "--growth", "-0.5"]) == 2
+    assert "growth must be a finite fraction >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "o.vtu").exists()
 
 
 # ---------------------------------------------------------------------------- selection
