@@ -38,6 +38,7 @@ from slicefem.mesh import TET_FACES, TetMesh
 from slicefem.meshing import _search
 from slicefem.meshing.improve import _PLACE_STEPS, optimise_worst, smooth_interior
 from slicefem.meshing.quality import min_dihedral_arrays, tet_quality_arrays
+from slicefem.meshing.verify import TET_EDGES
 
 __all__ = ["flip", "optimise", "refine", "split_edges"]
 
@@ -430,7 +431,6 @@ def flip(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 40.0, passes:
     return out, int(state[2])
 
 
-_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 #: Edge keys ``min * _KEY + max``: one base for every point count (splits add points).
 _KEY = np.int64(1) << 31
 
@@ -485,9 +485,7 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
     kept = np.asarray(kept, np.int64).reshape(-1, 3)
     ekey = lambda a, b: np.minimum(a, b) * _KEY + np.maximum(a, b)  # noqa: E731
     kept_e = np.unique(ekey(kept[:, [0, 1, 2]], kept[:, [1, 2, 0]]))
-    rng = np.random.default_rng(seed)
-    dirs = rng.normal(size=(n_dirs, 3))
-    dirs = np.r_[dirs / np.linalg.norm(dirs, axis=1)[:, None], np.eye(3), -np.eye(3)]
+    dirs = _search.directions(n_dirs, seed)
     refused = np.zeros(0, np.int64)
     n0 = len(pts)
     for _ in range(rounds):
@@ -495,7 +493,7 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
         bad = d < below
         if not bad.any():
             break
-        keys = ekey(tets[:, _TET_EDGES[:, 0]], tets[:, _TET_EDGES[:, 1]])  # (t, 6)
+        keys = ekey(tets[:, TET_EDGES[:, 0]], tets[:, TET_EDGES[:, 1]])  # (t, 6)
         cand = np.unique(keys[bad])
         cand = cand[~np.isin(cand, kept_e) & ~np.isin(cand, refused)]
         if len(cand) == 0:
@@ -533,12 +531,13 @@ def split_edges(mesh: TetMesh, kept: NDArray[np.int64], *, below: float = 30.0, 
         vs = n + np.arange(len(sel))
         P[vs] = _search.place(P, np.r_[tets, halves], len(tets) + order_h, off, vs, hv, dirs,
                               _PLACE_STEPS, np.zeros(len(sel), bool), q, np.zeros(len(sel)), 0.0)
+        after = tet_quality_arrays(P, halves)
         q_after = np.full(len(sel), np.inf)
-        np.minimum.at(q_after, h_owner, min_dihedral_arrays(P, halves)[0])
+        np.minimum.at(q_after, h_owner, after["min_dihedral"])
         rr = np.full(len(sel), np.inf)
         np.minimum.at(rr, owner, tet_quality_arrays(pts, t)["radius_ratio"])
         rr_after = np.full(len(sel), np.inf)
-        np.minimum.at(rr_after, h_owner, tet_quality_arrays(P, halves)["radius_ratio"])
+        np.minimum.at(rr_after, h_owner, after["radius_ratio"])
         ok = (q_after > worst[sel] + margin) & (rr_after >= np.minimum(rr, rr_floor))
         refused = np.r_[refused, cand[sel[~ok]]]
         if not ok.any():

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from slicefem.meshing import quality
 
-__all__ = ["greedy_colouring", "independent_set", "place", "try_positions"]
+__all__ = ["directions", "greedy_colouring", "independent_set", "place", "try_positions"]
 
 _KERNELS: dict = {}
 
@@ -207,6 +207,13 @@ def independent_set(order: NDArray[np.int64], starts: NDArray[np.int64], vt_s: N
     m = _kernel("independent")(np.ascontiguousarray(order, np.int64), starts, vt_s,
                                np.zeros(n_tets, np.bool_), out)
     return out[:m]
+
+
+def directions(n_dirs: int, seed: int) -> NDArray[np.float64]:
+    """The search directions of :func:`place`: ``n_dirs`` random unit vectors (from
+    ``seed``), then the six axis directions."""
+    d = np.random.default_rng(seed).normal(size=(n_dirs, 3))
+    return np.r_[d / np.linalg.norm(d, axis=1)[:, None], np.eye(3), -np.eye(3)]
 
 
 def place(points: NDArray[np.float64], tets: NDArray[np.int64], tt: NDArray[np.int64],

@@ -1896,9 +1896,7 @@ def optimise_worst(mesh: TetMesh, fixed: NDArray[np.bool_], *, planar: NDArray[n
     order = np.argsort(vv, kind="stable")
     vv_s, vt_s = vv[order], np.repeat(np.arange(len(tets)), 4)[order]
     starts = np.searchsorted(vv_s, np.arange(n + 1))
-    rng = np.random.default_rng(seed)
-    dirs = rng.normal(size=(n_dirs, 3))
-    dirs = np.r_[dirs / np.linalg.norm(dirs, axis=1)[:, None], np.eye(3), -np.eye(3)]
+    dirs = _search.directions(n_dirs, seed)
     # With a target: a vertex whose search found no move and whose star has not changed
     # since would find none again (the search depends on its star only); it waits until a
     # neighbour moves, so the tets it held go to other vertices (the 1st percentile of the
@@ -2115,6 +2113,9 @@ def improve(
     def score(st: dict) -> float:
         return min(st["min_dihedral"] / max(min_dihedral, 1e-9), st["p1_dihedral"] / p1_target)
 
+    def gains(st: dict, ref: dict) -> bool:  # worst angle not lower, score higher
+        return st["min_dihedral"] >= ref["min_dihedral"] - 1e-9 and score(st) > score(ref) + 1e-12
+
     def attempt(name: str, fn: Callable[[], TetMesh]) -> TetMesh | None:
         if progress:
             progress(name)
@@ -2204,8 +2205,7 @@ def improve(
     current = mesh
     best_entry = None
     eligible = [(score(e), e["min_dihedral"], i) for i, (_, e) in enumerate(candidates)
-                if e["min_dihedral"] >= in_stats["min_dihedral"] - 1e-9
-                and score(e) > score(in_stats) + 1e-12]
+                if gains(e, in_stats)]
     for _, _, i in sorted(eligible, reverse=True):
         cand, entry = candidates[i]
         ok, why, _ = check(cand)
@@ -2221,14 +2221,12 @@ def improve(
     if max_steps > 0 and growth > 0 and best_entry is not None:
         # Step 4: edge splits with the new points placed, then flips and smoothing again,
         # on the chosen mesh only (see :func:`slicefem.meshing._optimise.refine`).
-        base = current
-        fixed, planar = _movable(mesh, base, planes)
+        fixed, planar = _movable(mesh, current, planes)
         refine = importlib.import_module("slicefem.meshing._optimise").refine
-        sp = attempt(f"{best_entry['name']}+split", lambda: refine(base, constraint_faces(base, planes)[0], fixed,
-                                             planar=planar, below=30.0, cycles=2, rounds=max_steps,
-                                             growth=growth))
-        if sp is not None and sp is not base and steps[-1]["min_dihedral"] >= best_entry["min_dihedral"] - 1e-9 \
-                and score(steps[-1]) > score(best_entry) + 1e-12:
+        sp = attempt(f"{best_entry['name']}+split", lambda: refine(
+            current, constraint_faces(current, planes)[0], fixed, planar=planar, below=30.0,
+            cycles=2, rounds=max_steps, growth=growth))
+        if sp is not None and gains(steps[-1], best_entry):
             ok, why, _ = check(sp)
             if ok:
                 best_entry.update(accepted=False, reason="split after")
